@@ -17,15 +17,17 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ._compat import moved_names
 from .artifacts import write_csv
+from .control.controller import ControlOutput
 from .control.modes import Mode, Transition
 from .errors import ArtifactError, InputError, RobotError
-from .robots.protocol import HasGroundTruth, Robot
+from .robots.protocol import HasGroundTruth, Observation, Robot
 
 EPISODE_SCHEMA_VERSION = 1
 EPISODE_COLUMNS = (
@@ -33,6 +35,11 @@ EPISODE_COLUMNS = (
     "stiffness_N_m", "kp", "command_m_s",
 )
 _PROFILE_COLUMNS = ("time_s", "reference_N")
+
+# One logged run (``adaptforce run``) builds a robot, writes files and draws: pipeline work.
+__getattr__ = moved_names(__name__, {"RunResult": "adaptforce.pipeline.run", "run_session": "adaptforce.pipeline.run",
+                                     "check_session": "adaptforce.pipeline.run",
+                                     "episode_outcome": "adaptforce.pipeline.run"})
 
 
 # --------------------------------------------------------------------------------------
@@ -380,9 +387,27 @@ class _Pacer:
 TransitionFn = Callable[[Transition], None]
 
 
+class EpisodeController(Protocol):
+    """What :func:`run_episode` needs of a controller.
+
+    :class:`~adaptforce.control.HybridController` and
+    :class:`~adaptforce.control.force_mode.ForceModeBaseline` are two; ``finish_timeout_s``
+    [s] (how long the final retract may take) is optional and defaults to 5 s.
+    """
+
+    transitions: list[Transition]
+    retract_count: int
+
+    def reset(self) -> None: ...
+
+    def step(self, obs: Observation, reference_N: float, dt_s: float) -> ControlOutput: ...
+
+    def finish(self, time_s: float, position_m: float, reason: str = ...) -> str | None: ...
+
+
 def run_episode(
     robot: Robot,
-    controller: Any,
+    controller: EpisodeController,
     reference: float | ReferenceProfile,
     duration_s: float | None = None,
     *,
@@ -530,7 +555,7 @@ def run_episode(
     return log
 
 
-def _stop_row(cols: dict[str, list[Any]], transitions: list[Transition], controller: Any, period: float,
+def _stop_row(cols: dict[str, list[Any]], transitions: list[Transition], controller: EpisodeController, period: float,
               reason: str, on_transition: TransitionFn | None) -> None:
     """End the log of a run that a robot-side fault (lost link, protective stop) ended: a STOP row.
 
@@ -556,7 +581,7 @@ def _stop_row(cols: dict[str, list[Any]], transitions: list[Transition], control
             pass
 
 
-def _make_log(cols: dict[str, list[Any]], transitions: list[Transition], controller: Any, end_reason: str,
+def _make_log(cols: dict[str, list[Any]], transitions: list[Transition], controller: EpisodeController, end_reason: str,
               period: float, metadata: dict[str, Any] | None) -> EpisodeLog:
     arrays = {c: np.asarray(v, dtype=float) for c, v in cols.items() if c != "mode"}
     return EpisodeLog(
@@ -564,189 +589,3 @@ def _make_log(cols: dict[str, list[Any]], transitions: list[Transition], control
         retract_count=int(getattr(controller, "retract_count", 0)), end_reason=end_reason,
         period_s=period, metadata=dict(metadata or {}),
     )
-
-
-# --------------------------------------------------------------------------------------
-# One logged run on any backend (``adaptforce run``)
-# --------------------------------------------------------------------------------------
-
-
-@dataclass
-class RunResult:
-    """What :func:`run_session` did and wrote.
-
-    Attributes
-    ----------
-    log : EpisodeLog
-    log_path, summary_path, figure_path : Path
-        ``episode.csv``, ``run.json`` and ``force.png`` in the output folder.
-    summary : dict
-        The content of ``run.json``: settings, the outcome and its metrics.
-    """
-
-    log: EpisodeLog
-    log_path: Path
-    summary_path: Path
-    figure_path: Path | None
-    summary: dict[str, Any]
-
-
-def run_session(
-    scenario: Any,
-    gain: Any,
-    out_dir: str | Path,
-    *,
-    reference: float | ReferenceProfile,
-    duration_s: float | None = None,
-    zone: str | None = None,
-    seed: int = 0,
-    backend: str = "sim",
-    host: str | None = None,
-    controller_overrides: dict[str, Any] | None = None,
-    retract_at_end: bool = True,
-    on_transition: TransitionFn | None = None,
-    figure: bool = True,
-) -> RunResult:
-    """One press (or a reference profile) with the hybrid controller on any backend, logged.
-
-    Builds the robot with :func:`adaptforce.robots.factory.make_robot`, tares the force sensor
-    (the probe must start out of contact), runs :func:`run_episode` and writes
-    ``out_dir/episode.csv`` (every period), ``out_dir/run.json`` (settings, transitions,
-    outcome) and ``out_dir/force.png``. The robot is stopped on every exit.
-
-    Parameters
-    ----------
-    scenario : ScenarioConfig
-        Robot, sensor, safety and ``[controller]`` settings (and the simulated zones).
-    gain : GainPolicy
-        Where Kp comes from (module, table, fixed, scheduled).
-    out_dir : path
-    reference : float or ReferenceProfile
-    duration_s : float, optional
-        Default: the profile's length, else the scenario's ``[test] duration_s``.
-    zone : str, optional
-        Simulated zone (``backend="sim"``; default: the first zone).
-    seed : int
-        Simulator seed.
-    backend : {"sim", "ur", "franka"}
-    host : str, optional
-        Robot address (hardware).
-    controller_overrides : dict, optional
-        ``[controller]`` keys that override the scenario's (for example ``{"preset": "paper"}``).
-    retract_at_end : bool
-        Retract to the safety retract height after the run (logged as RETRACT).
-    on_transition : callable, optional
-        Called with each mode change as it happens.
-    figure : bool
-        Write ``force.png``.
-    """
-    from .artifacts import write_json
-    from .config import to_dict
-    from .control.controller import ControllerConfig, HybridController
-    from .robots.factory import make_robot
-
-    out = Path(out_dir)
-    profile = as_profile(reference)
-    if duration_s is None:
-        duration_s = profile.duration_s if profile.duration_s > 0 else scenario.test.duration_s
-    zone_name = check_session(scenario, profile, zone=zone, backend=backend, host=host,
-                              controller_overrides=controller_overrides)
-    cfg = ControllerConfig.for_scenario(scenario, **(controller_overrides or {}))
-    controller = HybridController(gain, cfg, scenario.safety)
-    meta = {"backend": backend, "zone": zone_name or "", "seed": seed, "gain": str(gain), "preset": cfg.preset}
-    log_path = out / "episode.csv"
-    # Closed on every exit: a UR's script ends (servoStop/stopScript), a Franka frees its client slot.
-    with make_robot(scenario, zone_name, seed=seed, backend=backend, host=host) as robot, stopping(robot):
-        robot.zero_force()
-        log = run_episode(robot, controller, profile, duration_s, log_path=log_path, on_transition=on_transition,
-                          retract_at_end=retract_at_end, metadata=meta)
-    summary = {
-        "schema_version": 1,
-        "backend": backend, "host": host, "zone": zone_name, "seed": seed,
-        "gain": str(gain),
-        "reference": {"time_s": list(profile.time_s), "reference_N": list(profile.reference_N)},
-        "duration_s": duration_s,
-        "controller": to_dict(cfg),
-        "safety": to_dict(scenario.safety),
-        "end_reason": log.end_reason,
-        "retract_count": log.retract_count,
-        "transitions": [{"time_s": tr.time_s, "from": tr.from_mode.value, "to": tr.to_mode.value,
-                         "reason": tr.reason} for tr in log.transitions],
-        "outcome": episode_outcome(log, duration_s, cfg.f_min_N),
-    }
-    summary_path = write_json(out / "run.json", summary)
-    fig_path = None
-    if figure:
-        from .plots.episode import plot_episode
-
-        title = f"{zone_name or backend}: {gain!s}, preset {cfg.preset}"
-        fig_path = plot_episode(log, out / "force.png", title=title)
-    return RunResult(log=log, log_path=log_path, summary_path=summary_path, figure_path=fig_path, summary=summary)
-
-
-def check_session(
-    scenario: Any,
-    reference: float | ReferenceProfile,
-    *,
-    zone: str | None = None,
-    backend: str = "sim",
-    host: str | None = None,
-    controller_overrides: dict[str, Any] | None = None,
-) -> str | None:
-    """Check what :func:`run_session` can check before any robot is built; return the zone name.
-
-    Raises
-    ------
-    InputError
-        An unknown backend or zone, a hardware backend without an address, a bad
-        ``[controller]`` table, or a reference that is not below the force gate.
-    """
-    from .control.controller import ControllerConfig
-    from .robots.factory import BACKENDS
-
-    if backend not in BACKENDS:
-        raise InputError(f"unknown robot backend {backend!r} (choose from: {', '.join(BACKENDS)})")
-    cfg = ControllerConfig.for_scenario(scenario, **(controller_overrides or {}))
-    # The controller's gate, and never above the safety limit (which retracts regardless).
-    gate = min(cfg.f_max_N, scenario.safety.f_max_N) if cfg.f_max_N is not None else scenario.safety.f_max_N
-    peak = as_profile(reference).max_N
-    if peak >= gate:
-        raise InputError(f"reference {peak:g} N is not below the force gate f_max {gate:g} N "
-                         "([safety] f_max_N / [controller] f_max_N)")
-    if backend != "sim":
-        if not (host or scenario.backend.get("host")):
-            raise InputError(f"--robot {backend} needs the controller's address: --host ADDR (or [backend] host)")
-        return None
-    zone_name = zone if zone is not None else scenario.zones[0].name
-    scenario.zone(zone_name)  # a clear error for an unknown zone
-    return zone_name
-
-
-def episode_outcome(log: EpisodeLog, duration_s: float, f_min_N: float) -> dict[str, Any]:
-    """How a run went, over its first ``duration_s`` (the end-of-run retract excluded).
-
-    On the true force when the backend knows it (``force_source = "true"``), else on the
-    measured force (noisy: an RMS error then includes the sensor noise). Settling and
-    overshoot are computed only for a constant reference.
-    """
-    t = np.asarray(log.time_s)
-    keep = t <= duration_s + 1e-9
-    true_f = np.asarray(log.true_force_N)[keep]
-    use_true = true_f.size > 0 and bool(np.all(np.isfinite(true_f)))
-    f = true_f if use_true else np.asarray(log.force_N)[keep]
-    r = np.asarray(log.reference_N)[keep]
-    out: dict[str, Any] = {"force_source": "true" if use_true else "measured", "contact_time_s": log.contact_time_s}
-    finite = np.isfinite(f)
-    if not np.any(finite):
-        return out
-    t = t[keep]
-    window = finite & (t > t[-1] - 1.0)
-    out["peak_force_N"] = float(np.max(f[finite]))
-    out["final_force_N"] = float(np.mean(f[window])) if np.any(window) else None
-    out["last_1s_rmse_N"] = float(np.sqrt(np.mean((f[window] - r[window]) ** 2))) if np.any(window) else None
-    if r.size and np.all(r == r[0]) and bool(np.all(finite)):
-        from .evaluation import compute_metrics
-
-        m = compute_metrics(t, f, float(r[0]), f_min_N, retract=np.asarray(log.mode)[keep] == Mode.RETRACT.value)
-        out.update(settling_time_s=m.settling_time_s, overshoot_N=m.overshoot_N, settled=m.settled)
-    return out

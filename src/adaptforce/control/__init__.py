@@ -1,22 +1,28 @@
 """The hybrid adaptive force controller: stiffness detection, PID, modes and safety.
 
 See :mod:`adaptforce.control.controller` for the design; :class:`HybridController` is the
-entry point, :class:`ControllerConfig` its ``[controller]`` scenario section.
+entry point, :class:`ControllerConfig` (:mod:`.config`) its ``[controller]`` scenario section,
+and :mod:`.gains` the gain policies it takes. :mod:`.force_mode` wraps UR's own force mode as
+a baseline controller.
+
+===================  ==============================================================
+module               concept
+===================  ==============================================================
+:mod:`.config`       ``[controller]`` section, presets, the loop-latency model
+:mod:`.gains`        gain policies: fixed, scheduled, module, table
+:mod:`.controller`   the hybrid controller (modes, PID, cap, detector, safety)
+:mod:`.stiffness`    stiffness detectors
+:mod:`.pid`          the PID with anti-windup
+:mod:`.modes`        APPROACH / REGULATE / RETRACT / STOP with hysteresis
+:mod:`.safety`       the safety layer
+:mod:`.force_mode`   UR's force mode as a baseline controller
+===================  ==============================================================
 """
 
-from .controller import (
-    PRESETS,
-    ControllerConfig,
-    ControlOutput,
-    FixedGain,
-    GainPolicy,
-    HybridController,
-    ModuleGain,
-    StiffnessScheduledGain,
-    TabularGain,
-    estimate_loop_latency_s,
-    gain_from_spec,
-)
+from .._compat import moved_names
+from .config import PRESETS, ControllerConfig, estimate_loop_latency_s
+from .controller import ControlOutput, HybridController
+from .gains import FixedGain, GainPolicy, KpPredictor, ModuleGain, PolicyTable, StiffnessScheduledGain, TabularGain
 from .modes import Mode, ModeConfig, ModeMachine, Transition
 from .pid import PID, PIDGains
 from .safety import Fault, SafetyMonitor
@@ -41,11 +47,13 @@ __all__ = [
     "FixedGain",
     "GainPolicy",
     "HybridController",
+    "KpPredictor",
     "Mode",
     "ModeConfig",
     "ModeMachine",
     "ModuleGain",
     "PIDGains",
+    "PolicyTable",
     "RLSStiffness",
     "RawStiffness",
     "SafetyMonitor",
@@ -55,6 +63,8 @@ __all__ = [
     "TabularGain",
     "Transition",
     "estimate_loop_latency_s",
-    "gain_from_spec",
     "make_detector",
 ]
+
+# gain_from_spec turns text into a policy by loading files: pipeline work, served at its old path.
+__getattr__ = moved_names(__name__, {"gain_from_spec": "adaptforce.pipeline.gains"})

@@ -18,6 +18,7 @@ import numpy as np
 from ..config import ScenarioConfig
 from ..errors import RobotError
 from ..progress import ProgressFn, no_progress
+from .checker import check_robot
 from .factory import make_robot
 from .protocol import Observation
 
@@ -126,8 +127,6 @@ def commission_robot(
         if dt.size:
             result.period_mean_s, result.period_max_s = float(np.mean(dt)), float(np.max(dt))
         report(2, 3, "protocol checker" + (" (with motion)" if allow_motion else " (no motion)"))
-        from .checker import check_robot
-
         result.check = check_robot(robot, allow_motion=allow_motion)
         result.passed = bool(result.check.ok)
         report(3, 3, "done")

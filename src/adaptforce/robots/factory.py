@@ -15,7 +15,10 @@ from typing import Literal, Protocol
 
 from ..config import ScenarioConfig, ZoneConfig
 from ..errors import InputError
+from .franka import FrankaBackend  # imports franky lazily, when it connects
 from .protocol import Robot
+from .sim import SimulatedArm
+from .ur import connect_ur  # imports ur_rtde lazily, when it connects
 
 BackendName = Literal["sim", "ur", "franka"]
 BACKENDS: tuple[str, ...] = ("sim", "ur", "franka")
@@ -56,14 +59,10 @@ def make_robot(
         Robot controller address (hardware backends).
     """
     if backend == "sim":
-        from .sim import SimulatedArm
-
         if zone is None:
             zone = scenario.zones[0]
         return SimulatedArm.from_scenario(scenario, zone, seed=seed)
     elif backend == "franka":
-        from .franka import FrankaBackend  # imports franky lazily, inside
-
         return FrankaBackend.from_scenario(scenario, host)
     elif backend == "ur":
         return _make_ur(scenario, host)
@@ -74,6 +73,4 @@ def make_robot(
 
 def _make_ur(scenario: ScenarioConfig, host: str | None) -> ClosableRobot:
     """A UR arm over RTDE (``ur_rtde`` is imported when it connects)."""
-    from .ur import connect_ur
-
     return connect_ur(scenario, host=host)

@@ -51,10 +51,14 @@ from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
+from .._compat import moved_names
 from ..config import ScenarioConfig, from_mapping, param
 from ..errors import InputError, RobotError
 from .protocol import Observation
 from .urmath import frame_with_z_along, rotvec_to_matrix, unit
+
+# UR's force mode as a baseline controller lives with the controllers.
+__getattr__ = moved_names(__name__, {"ForceModeBaseline": "adaptforce.control.force_mode"})
 
 # ur_rtde's documented servo ranges (RTDEControlInterface::servoL).
 SERVO_LOOKAHEAD_RANGE_S = (0.03, 0.2)
@@ -713,88 +717,6 @@ class URBackend:
                     iface.disconnect()
                 except RuntimeError:
                     pass
-
-
-class ForceModeBaseline:
-    """UR's own force mode as a baseline controller, with the hybrid controller's modes and safety.
-
-    APPROACH, RETRACT and STOP and every safety check are those of a
-    :class:`~adaptforce.control.controller.HybridController` with the same configuration; in
-    REGULATE the arm is handed to UR's force mode (:meth:`URBackend.start_force_mode`) pressing
-    with the reference force, so the *controller* in that mode is UR's, not ours. It has the
-    interface :func:`~adaptforce.loop.run_episode` expects (``reset``, ``step``,
-    ``transitions``, ``retract_count``, ``finish``).
-
-    Parameters
-    ----------
-    robot : URBackend
-        The arm (force mode needs the UR backend).
-    config : ControllerConfig, optional
-    safety : SafetyConfig, optional
-    """
-
-    def __init__(self, robot: URBackend, config: Any = None, safety: Any = None) -> None:
-        from ..control.controller import FixedGain, HybridController
-
-        if not isinstance(robot, URBackend):
-            raise InputError("the force-mode baseline needs the UR backend (--robot ur)")
-        self.robot = robot
-        # The PID of the inner controller is never used in REGULATE; its gain is irrelevant.
-        self.inner = HybridController(FixedGain(1e-4), config, safety)
-        self._setpoint: float | None = None
-
-    def __str__(self) -> str:
-        return "ur-force-mode"
-
-    @property
-    def config(self) -> Any:
-        """The hybrid controller's configuration (``f_min_N``, approach speed, ...)."""
-        return self.inner.config
-
-    @property
-    def transitions(self) -> list[Any]:
-        return self.inner.transitions
-
-    @property
-    def retract_count(self) -> int:
-        return self.inner.retract_count
-
-    @property
-    def mode(self) -> Any:
-        return self.inner.mode
-
-    @property
-    def finish_timeout_s(self) -> float:
-        return self.inner.finish_timeout_s
-
-    def reset(self) -> None:
-        self._leave_force_mode()
-        self.inner.reset()
-
-    def finish(self, time_s: float, position_m: float, reason: str = "end of run") -> str | None:
-        self._leave_force_mode()
-        return self.inner.finish(time_s, position_m, reason)
-
-    def step(self, obs: Observation, reference_N: float, dt_s: float) -> Any:
-        from ..control.controller import ControlOutput
-        from ..control.modes import Mode
-
-        out = self.inner.step(obs, reference_N, dt_s)
-        if out.mode is Mode.REGULATE:
-            if self._setpoint is None:
-                self.robot.start_force_mode(reference_N)
-            elif reference_N != self._setpoint:
-                self.robot.command_force(reference_N)
-            self._setpoint = reference_N
-            return ControlOutput(velocity_m_s=0.0, mode=out.mode, kp=math.nan, stiffness_N_m=out.stiffness_N_m,
-                                 transition_reason=out.transition_reason, fault=out.fault)
-        self._leave_force_mode()
-        return out
-
-    def _leave_force_mode(self) -> None:
-        if self._setpoint is not None:
-            self._setpoint = None
-            self.robot.stop_force_mode()
 
 
 def connect_ur(scenario: ScenarioConfig, *, host: str | None = None, config: URConfig | None = None) -> URBackend:

@@ -15,6 +15,7 @@ from typing import Any
 
 from ...config import load_scenario
 from ...errors import InputError
+from ..ur import URConfig
 from .controller import FakeController, FakeURConfig
 from .server import FakeURServer, Ports, print_ready
 
@@ -88,8 +89,6 @@ def main(argv: list[str] | None = None) -> int:
         zone = scenario.zone(args.zone) if args.zone else scenario.zones[0]
         axis: Any = args.probe_axis
         if axis is None:
-            from ..ur import URConfig
-
             axis = URConfig.from_scenario(scenario).tool_axis_base
         cfg_kwargs: dict[str, Any] = {
             "probe_axis": tuple(axis),

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ...artifacts import write_json
 from . import rtde_wire as wire
 from .controller import FakeController
 
@@ -251,8 +252,6 @@ class FakeURServer:
         if self._netft is not None:
             self._netft.close()
         if self.summary_path is not None:
-            from ...artifacts import write_json
-
             with self.controller.lock:
                 summary = dataclasses.asdict(self.controller.summary)
             write_json(self.summary_path, {"schema_version": 1, **summary})

@@ -8,6 +8,9 @@ import sys
 import time
 from pathlib import Path
 
+from ...config import load_scenario
+from ...errors import InputError
+
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
@@ -31,9 +34,6 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
-    from ...config import load_scenario
-    from ...errors import InputError
-
     try:
         scenario = load_scenario(args.scenario)
         zone = scenario.zone(args.zone) if args.zone else scenario.zones[0]
