@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import OptimizeWarning, curve_fit
 
+from .artifacts import read_json, write_json
 from .errors import ArtifactError, InputError
 
 
@@ -283,8 +284,6 @@ class ZoneModel:
 
 def save_models(path: str | Path, zone_models: Sequence[ZoneModel]) -> Path:
     """Write ``models.json`` atomically (schema version :data:`MODELS_SCHEMA_VERSION`)."""
-    from .artifacts import write_json
-
     return write_json(
         path,
         {
@@ -328,8 +327,6 @@ def load_models(path: str | Path) -> list[ZoneModel]:
     ArtifactError
         Naming the file, the zone and the field on any problem.
     """
-    from .artifacts import read_json
-
     data = read_json(path, schema_version=MODELS_SCHEMA_VERSION, kind="models.json")
     zones = data.get("zones")
     if not isinstance(zones, list) or not zones:

@@ -1,0 +1,220 @@
+"""Many presses: the indentation trials of each zone, written to ``DIR/indentation/<zone>.csv``.
+
+On the simulator each trial has its own tissue jitter, sensor-noise draw and surface phase; on a
+real arm every trial is made where the probe stands.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ForceModel, IndentationConfig, ScenarioConfig, ZoneConfig, load_scenario
+from ..errors import InputError
+from ..progress import ProgressFn, no_progress
+from ..robots import factory
+from ..robots.protocol import Robot
+from ..robots.sim import SimulatedArm, jitter_zone
+from .csv_format import write_indentation_csv
+from .protocol import IndentationTrial, check_speeds, indent_once
+
+__all__ = ["CollectResult", "RobotFactory", "ZoneCollection", "collect_indentation", "sim_factory"]
+
+RobotFactory = Callable[[ZoneConfig, int], Robot]
+"""``factory(zone, seed) -> robot``: a robot standing still above ``zone``, out of contact.
+
+The simulator builds a fresh :class:`~adaptforce.robots.sim.SimulatedArm` of the (jittered)
+zone with that seed; a real backend returns its connected robot and ignores both arguments
+(the operator places the probe above the zone).
+"""
+
+
+def sim_factory(scenario: ScenarioConfig, *, substeps: int = 4) -> RobotFactory:
+    """A :data:`RobotFactory` of the built-in simulator with the scenario's robot and sensor."""
+
+    def make(zone: ZoneConfig, seed: int) -> Robot:
+        return SimulatedArm(zone, scenario.robot, scenario.sensor, seed=seed, substeps=substeps)
+
+    return make
+
+
+@dataclass(frozen=True)
+class ZoneCollection:
+    """The trials of one zone and the CSV they were written to."""
+
+    zone: str
+    path: Path
+    trials: tuple[IndentationTrial, ...]
+
+
+@dataclass(frozen=True)
+class CollectResult:
+    """What :func:`collect_indentation` did.
+
+    Attributes
+    ----------
+    out_dir : Path
+        The output folder; the CSVs are in ``out_dir / "indentation"``.
+    zones : tuple of ZoneCollection
+    robot : str
+        Name of the robot backend.
+    config : IndentationConfig
+    """
+
+    out_dir: Path
+    zones: tuple[ZoneCollection, ...]
+    robot: str
+    config: IndentationConfig
+
+    @property
+    def csv_paths(self) -> list[Path]:
+        return [z.path for z in self.zones]
+
+
+def _trial_seed(seed: int, zone: str, trial: int) -> np.random.Generator:
+    # Seeds depend on the zone *name*, not its position, so selecting zones changes nothing.
+    return np.random.default_rng([seed, zlib.crc32(zone.encode()), trial])
+
+
+def _robot_name(robot: object) -> str:
+    name = getattr(robot, "name", None)
+    return name if isinstance(name, str) and name else type(robot).__name__
+
+
+def collect_indentation(
+    source: ScenarioConfig | RobotFactory | None,
+    out_dir: str | Path,
+    *,
+    trials: int | None = None,
+    seed: int = 0,
+    config: IndentationConfig | None = None,
+    zones: Sequence[str | ZoneConfig] | None = None,
+    scenario: ScenarioConfig | None = None,
+    before_zone: Callable[[ZoneConfig], None] | None = None,
+    progress: ProgressFn | None = None,
+    backend: str = "sim",
+    host: str | None = None,
+) -> CollectResult:
+    """Run the indentation protocol on each zone and write ``out_dir/indentation/<zone>.csv``.
+
+    Parameters
+    ----------
+    source : ScenarioConfig, RobotFactory or None
+        A scenario (the built-in simulator of its robot, sensor and zones), a
+        :data:`RobotFactory` (any backend), or None (the built-in default scenario).
+    out_dir : path
+        Output folder (created).
+    trials : int, optional
+        Trials per zone; default ``config.trials`` (10).
+    seed : int
+        Master seed. Trial i of zone z gets its own generator from (seed, z, i): the tissue
+        jitter (simulator) and the seed passed to the factory.
+    config : IndentationConfig, optional
+        Default: the scenario's ``[indentation]`` table, else the defaults.
+    zones : sequence of str or ZoneConfig, optional
+        The zones to press. Default: the modeled zones of the scenario. Names are looked up
+        in the scenario; with a factory and no scenario, ``ZoneConfig`` objects or names
+        (a name only labels the CSV) are accepted.
+    scenario : ScenarioConfig, optional
+        Zones (and the default ``config``) when ``source`` is a factory.
+    before_zone : callable, optional
+        Called with each zone before its trials (e.g. to ask the operator to move the probe).
+    progress : ProgressFn, optional
+        ``(done, total, message)`` after each trial.
+    backend : {"sim", "ur", "franka"}
+        With a scenario (or None) as ``source``: press on this backend. A real arm is connected
+        once (:func:`~adaptforce.robots.factory.make_robot`), makes every trial where it stands
+        (zone names only label the CSVs), and is closed at the end, also on errors. A robot
+        from a ``source`` factory is the caller's to close.
+    host : str, optional
+        The arm's address (default: the scenario's ``[backend] host``).
+
+    Returns
+    -------
+    CollectResult
+    """
+    if backend != "sim" and (source is None or isinstance(source, ScenarioConfig)):
+        hw_scen = source if isinstance(source, ScenarioConfig) else (scenario or load_scenario())
+        if trials is not None and int(trials) < 1:
+            raise InputError(f"trials must be at least 1, got {trials}")
+        with factory.make_robot(hw_scen, backend=backend, host=host) as robot:
+            return collect_indentation(lambda _zone, _seed: robot, out_dir, trials=trials, seed=seed,
+                                       config=config, zones=zones, scenario=hw_scen, before_zone=before_zone,
+                                       progress=progress)
+    if source is None or isinstance(source, ScenarioConfig):
+        scen = source if isinstance(source, ScenarioConfig) else (scenario or load_scenario())
+        make = sim_factory(scen)
+        jitter_ok = True
+    else:
+        scen = scenario
+        make = source
+        jitter_ok = False
+    cfg = config or (scen.indentation if scen is not None else IndentationConfig())
+    n_trials = cfg.trials if trials is None else int(trials)
+    if n_trials < 1:
+        raise InputError(f"trials must be at least 1, got {n_trials}")
+    zone_list = _resolve_zones(zones, scen)
+    if scen is not None:
+        check_speeds(cfg, scen.robot.max_speed_m_s if jitter_ok else math.inf, f_max_N=scen.safety.f_max_N)
+    report = progress or no_progress
+    total = n_trials * len(zone_list)
+    out = Path(out_dir)
+    results: list[ZoneCollection] = []
+    robot_name = "unknown"
+    done = 0
+    report(0, total, "")
+    for zone in zone_list:
+        if before_zone is not None:
+            before_zone(zone)
+        trial_results = []
+        for i in range(n_trials):
+            rng = _trial_seed(seed, zone.name, i)
+            # Tissue jitter only where there is a tissue model to jitter: the simulator.
+            jitter = jitter_ok and cfg.jitter_rel_std > 0
+            jittered = jitter_zone(zone, rng, rel_std=cfg.jitter_rel_std) if jitter else zone
+            trial_seed = int(rng.integers(0, 2**31 - 1))
+            robot = make(jittered, trial_seed)
+            robot_name = _robot_name(robot)
+            trial_results.append(indent_once(robot, cfg, trial=i, seed=trial_seed))
+            done += 1
+            report(done, total, f"{zone.name} trial {i + 1}/{n_trials}")
+        path = write_indentation_csv(
+            out / "indentation" / f"{zone.name}.csv",
+            zone.name,
+            trial_results,
+            robot=robot_name,
+            config=cfg,
+            extra={"seed": seed},
+        )
+        results.append(ZoneCollection(zone.name, path, tuple(trial_results)))
+    return CollectResult(out_dir=out, zones=tuple(results), robot=robot_name, config=cfg)
+
+
+def _resolve_zones(zones: Sequence[str | ZoneConfig] | None, scen: ScenarioConfig | None) -> list[ZoneConfig]:
+    if zones is None:
+        if scen is None:
+            raise InputError("name the zones to press (zones=...) or give a scenario")
+        chosen = list(scen.modeled_zones)
+        if not chosen:
+            raise InputError("the scenario has no modeled zone (modeled = true) to collect indentation data on")
+        return chosen
+    out: list[ZoneConfig] = []
+    for z in zones:
+        if isinstance(z, ZoneConfig):
+            out.append(z)
+        elif scen is not None:
+            out.append(scen.zone(z))
+        else:
+            # A real robot needs no tissue model: the name only labels the CSV.
+            out.append(ZoneConfig(name=z, force_model=ForceModel(a=1.0, b=-1.0, c=-1.0)))
+    if not out:
+        raise InputError("no zones to collect")
+    names = [z.name for z in out]
+    if len(set(names)) != len(names):
+        raise InputError("a zone is listed twice")
+    return out

@@ -1,0 +1,53 @@
+"""Pipeline step: indentation CSVs → ``models.json`` + Fig. 6 (the tissue fits)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..indentation.fit import AveragedCurve, _read_all, _zone_model, average_indentation
+from ..plots.tissue import plot_tissue_fits
+from ..progress import ProgressFn, no_progress
+from ..tissue import ZoneModel, save_models
+
+__all__ = ["FitOutput", "fit_and_save"]
+
+
+@dataclass(frozen=True)
+class FitOutput:
+    """What :func:`fit_and_save` wrote."""
+
+    zone_models: list[ZoneModel]
+    curves: list[AveragedCurve]
+    models_path: Path
+    figure_path: Path | None
+
+
+def fit_and_save(
+    csv_paths: Sequence[str | Path],
+    out_path: str | Path,
+    *,
+    plot: bool = True,
+    n_points: int = 200,
+    progress: ProgressFn | None = None,
+) -> FitOutput:
+    """Fit every CSV, write ``models.json`` to ``out_path`` and the Fig. 6 plot beside it.
+
+    The figure goes to ``out_path`` with the suffix ``.png`` (``models.json`` → ``models.png``).
+    """
+    report = progress or no_progress
+    datas = _read_all(csv_paths)
+    models, curves = [], []
+    report(0, len(datas), "")
+    for i, d in enumerate(datas):
+        curve = average_indentation(d, n_points=n_points)
+        models.append(_zone_model(d, curve))
+        curves.append(curve)
+        report(i + 1, len(datas), d.zone)
+    out = Path(out_path)
+    save_models(out, models)
+    fig_path = None
+    if plot:
+        fig_path = plot_tissue_fits(curves, models, out.with_suffix(".png"))
+    return FitOutput(models, curves, out, fig_path)
