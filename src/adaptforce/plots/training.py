@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..adaptation import evaluate_fit
 from ..artifacts import save_figure
 
 if TYPE_CHECKING:
@@ -107,8 +108,6 @@ def plot_loss_curves(result: TrainResult, lozo: Sequence[LozoResult], path: str 
 
 def plot_policy_fit(module: AdaptationModule, dataset: Dataset, path: str | Path) -> Path:
     """Network Kp(x) (dashed) over value-iteration Kp(x) (solid), a few references per zone."""
-    from ..adaptation import evaluate_fit
-
     plt = _pyplot()
     zones = dataset.present_zones
     fits = {f.zone: f for f in evaluate_fit(module, dataset)}

@@ -1,0 +1,82 @@
+"""The ``adaptforce train`` step: ``policies.npz`` → ``module.json`` + the training figures."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..adaptation import LozoResult, TrainConfig, TrainResult, _fit, build_dataset, leave_one_zone_out
+from ..errors import InputError
+from ..plots import training as plots
+from ..progress import ProgressFn
+from ..value_iteration import PolicySet, load_policies
+
+
+@dataclass
+class TrainingRun:
+    """What :func:`train_from_file` did: the result, LOZO runs, and the files it wrote."""
+
+    result: TrainResult
+    lozo: list[LozoResult]
+    module_path: Path
+    figures: list[Path]
+    lozo_note: str | None = None
+
+
+def train_from_file(
+    policies: str | Path | PolicySet,
+    out_path: str | Path,
+    config: TrainConfig | None = None,
+    *,
+    figures: bool = True,
+    progress: ProgressFn | None = None,
+    source: str | None = None,
+) -> TrainingRun:
+    """Load ``policies.npz`` (or take a loaded PolicySet), train, evaluate, and write
+    ``module.json`` and figures beside it.
+
+    Figures (PNG, named after ``out_path``'s stem): ``<stem>_train_loss.png`` (loss curves),
+    ``<stem>_train_kp.png`` (network Kp(x) over the value-iteration Kp(x) for a few references
+    per zone) and, with ``config.leave_one_zone_out``, ``<stem>_train_lozo.png``. ``source``
+    names the policies in ``module.json`` (default: the file name).
+
+    Raises
+    ------
+    InputError / ArtifactError
+        On a bad policies file, an unusable output path or bad settings.
+    """
+    cfg = config or TrainConfig()
+    out = Path(out_path)
+    if out.is_dir():
+        raise InputError(f"{out}: --out must be a file name such as module.json, not a folder")
+    policy_set = policies if isinstance(policies, PolicySet) else load_policies(policies)
+    dataset = build_dataset(policy_set)
+    n_lozo = len(dataset.present_zones) if cfg.leave_one_zone_out and len(dataset.present_zones) >= 2 else 0
+    total = cfg.epochs * (1 + n_lozo)
+    result = _fit(dataset, cfg, progress=progress, progress_total=total, label="all zones")
+    lozo: list[LozoResult] = []
+    note = None
+    if cfg.leave_one_zone_out:
+        if n_lozo:
+            lozo = leave_one_zone_out(dataset, cfg, progress, progress_offset=cfg.epochs, progress_total=total)
+        else:
+            note = "leave-one-zone-out needs at least two zones with usable policies"
+    evaluation: dict[str, Any] = {"zones": [f.as_dict() for f in result.zone_fits]}
+    if lozo:
+        evaluation["leave_one_zone_out"] = [r.as_dict() for r in lozo]
+    if source is None:
+        source = "PolicySet" if isinstance(policies, PolicySet) else Path(policies).name
+    training = {**result.module.training, "source": source}
+    module = dataclasses.replace(result.module, training=training, evaluation=evaluation)
+    result.module = module
+    module_path = module.save(out)
+    written: list[Path] = []
+    if figures:
+        stem = out.with_suffix("")
+        written.append(plots.plot_loss_curves(result, lozo, Path(f"{stem}_train_loss.png")))
+        written.append(plots.plot_policy_fit(module, dataset, Path(f"{stem}_train_kp.png")))
+        if lozo:
+            written.append(plots.plot_lozo(lozo, dataset, Path(f"{stem}_train_lozo.png")))
+    return TrainingRun(result=result, lozo=lozo, module_path=module_path, figures=written, lozo_note=note)
