@@ -18,6 +18,7 @@ from typing import Any
 
 from .artifacts import write_text
 from .errors import InputError
+from .evaluation import SummaryRow, headline
 
 REPORT_NAME = "report.md"
 
@@ -255,8 +256,6 @@ def _glance(root: Path) -> list[str]:
            "overshoot ≤ 1 N, steady-state RMS ≤ 0.3 N, no RETRACT):", "",
            goals.read_text(encoding="utf-8").strip(), ""]
     if isinstance(summary, dict) and isinstance(summary.get("rows"), list):
-        from .evaluation import SummaryRow, headline
-
         try:
             rows = [SummaryRow(**r) for r in summary["rows"]]
         except TypeError:

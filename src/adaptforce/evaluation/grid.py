@@ -1,0 +1,380 @@
+"""Every controller on the same presses: the experiment grid (paper §III-C).
+
+For every zone × reference × seed of the scenario's ``[test]`` section, each controller presses
+once (same seed on the simulator: same sensor noise and surface motion). Two steps:
+
+:func:`prepare_grid`
+    Checks and resolves everything before any press: the scenario and its test grid, the
+    controllers, the modules, the baseline search (:class:`GridPlan`).
+:func:`run_grid`
+    Solves the oracle's value iteration if needed, connects a real arm once, tunes the baselines
+    if needed and makes every press, returning the ``metrics.json`` records (:class:`GridResult`).
+
+Nothing here writes an artifact or draws: the caller (:func:`adaptforce.pipeline.evaluate.evaluate`)
+passes observers in — ``progress``, ``log_path`` (where each press's CSV log goes) and
+``on_press`` (called with each press's log and metrics).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..adaptation import AdaptationModule
+from ..config import ScenarioConfig, TestConfig, load_scenario
+from ..control import ControllerConfig
+from ..errors import InputError
+from ..loop import EpisodeLog
+from ..progress import ProgressFn, no_progress
+from ..robots import factory
+from ..robots.protocol import Robot
+from ..value_iteration import PolicySet
+from .baselines import TunedBaselines, TuningConfig, tune_baselines, tuning_presses
+from .controllers import CONTROLLERS, HARDWARE_CONTROLLERS, HARDWARE_DEFAULT_CONTROLLERS, make_controller
+from .metrics import EpisodeMetrics, metrics_record
+from .oracle import solve_oracle_policies
+from .press import Trial, run_press
+
+#: Where the CSV log of one press goes (controller name, trial), or None for no log.
+LogPathFn = Callable[[str, Trial], Path | None]
+#: Called after every press with the controller name, the trial, its log and its metrics.
+PressFn = Callable[[str, Trial, EpisodeLog, EpisodeMetrics], None]
+
+#: The baselines that need tuned gains.
+_BASELINES: tuple[str, ...] = ("fixed_pi", "stiffness_sched")
+
+
+@dataclass(frozen=True)
+class GridSettings:
+    """What the grid runs, beyond its inputs (scenario, modules, given gains or policies).
+
+    Attributes
+    ----------
+    controllers : tuple of str, optional
+        Any of :data:`~adaptforce.evaluation.controllers.CONTROLLERS` (and on a UR arm
+        ``ur_force_mode``). Default: all of them on the simulator,
+        :data:`~adaptforce.evaluation.controllers.HARDWARE_DEFAULT_CONTROLLERS` on a real arm.
+    seeds, references_N : tuple, optional
+        Override ``[test] seeds`` / ``[test] references_N`` [N].
+    tuning : TuningConfig
+        The baseline search.
+    oracle_grid : mapping, optional
+        ``[grid]`` of the oracle's solve (default :data:`~adaptforce.evaluation.oracle.ORACLE_GRID`).
+    backend : {"sim", "ur", "franka"}
+        Where to press (:func:`adaptforce.robots.factory.make_robot`).
+    host : str, optional
+        The arm's address (default: the scenario's ``[backend] host``).
+    zone : str, optional
+        Only this zone of the scenario; on a real arm the label of the zone under the probe
+        (default there: the scenario's first zone).
+    tune_on_robot : bool
+        Allow the baseline search on a real arm (it presses many times).
+    """
+
+    controllers: tuple[str, ...] | None = None
+    seeds: tuple[int, ...] | None = None
+    references_N: tuple[float, ...] | None = None
+    tuning: TuningConfig = TuningConfig()
+    oracle_grid: Mapping[str, Any] | None = None
+    backend: str = "sim"
+    host: str | None = None
+    zone: str | None = None
+    tune_on_robot: bool = False
+
+
+@dataclass(frozen=True)
+class GridPlan:
+    """A checked grid, ready to run (made by :func:`prepare_grid`).
+
+    Attributes
+    ----------
+    scenario : ScenarioConfig
+        The world as evaluated: its zones (one on a real arm) and ``[test]`` grid, overrides applied.
+    scenario_label : str
+        Its default name in ``evaluation.json`` (the file name, ``"default"`` or ``"custom"``).
+    settings : GridSettings
+    controllers : tuple of str
+        The rows, in order, each once.
+    module, paper_module : AdaptationModule, optional
+        The modules of the ``module`` and ``module_paper`` rows.
+    tuning : TuningConfig
+        The baseline search, its seeds moved past every test seed.
+    tuned : TunedBaselines, optional
+        Given baseline gains (no search).
+    trials : tuple of Trial
+        Zone × reference × seed, the presses of every controller.
+    tuning_presses : int
+        The presses of the baseline search (0 without one).
+    """
+
+    scenario: ScenarioConfig
+    scenario_label: str
+    settings: GridSettings
+    controllers: tuple[str, ...]
+    module: AdaptationModule | None
+    paper_module: AdaptationModule | None
+    tuning: TuningConfig
+    tuned: TunedBaselines | None
+    trials: tuple[Trial, ...]
+    tuning_presses: int
+
+    @property
+    def hardware(self) -> bool:
+        """Pressing with a real arm (not the simulator)."""
+        return self.settings.backend != "sim"
+
+    @property
+    def need_tuning(self) -> bool:
+        return self.tuned is None and any(n in _BASELINES for n in self.controllers)
+
+    @property
+    def total_presses(self) -> int:
+        return self.tuning_presses + len(self.trials) * len(self.controllers)
+
+    @property
+    def force_source(self) -> str:
+        """What the metrics are computed on: ``"true"`` (simulator) or ``"measured"`` (real arm)."""
+        return "measured" if self.hardware else "true"
+
+
+@dataclass
+class GridResult:
+    """What :func:`run_grid` did.
+
+    Attributes
+    ----------
+    plan : GridPlan
+    records : list of dict
+        The ``metrics.json`` records, one per (controller, zone, reference, seed), in press order.
+    tuned : TunedBaselines
+        The baseline gains used (searched, given, or unset NaN without baselines).
+    oracle : PolicySet, optional
+        The ``oracle_vi`` policies (given or solved), None without that row.
+    presses : int
+        Presses made (tuning included).
+    """
+
+    plan: GridPlan
+    records: list[dict[str, Any]]
+    tuned: TunedBaselines
+    oracle: PolicySet | None
+    presses: int
+
+
+# -- preparing: every check before any work --------------------------------------------
+
+
+def _resolve_scenario(scenario: ScenarioConfig | str | Path | None) -> tuple[ScenarioConfig, str]:
+    if isinstance(scenario, ScenarioConfig):
+        return scenario, "custom"
+    if scenario is None:
+        return load_scenario(None), "default"
+    return load_scenario(scenario), Path(scenario).name
+
+
+def _resolve_module(module: AdaptationModule | str | Path | None) -> AdaptationModule | None:
+    if module is None or hasattr(module, "predict"):
+        return module
+    return AdaptationModule.load(module)
+
+
+def _select_controllers(controllers: Sequence[str] | None, backend: str) -> tuple[str, ...]:
+    """The rows to run, each once, checked against the backend."""
+    if controllers is None:
+        controllers = HARDWARE_DEFAULT_CONTROLLERS if backend != "sim" else CONTROLLERS
+    names = tuple(dict.fromkeys(controllers))
+    known = (*CONTROLLERS, *HARDWARE_CONTROLLERS)
+    unknown = [c for c in names if c not in known]
+    if unknown:
+        raise InputError(f"unknown controller {unknown[0]!r} (choose from: {', '.join(known)})")
+    for n in names:
+        need = HARDWARE_CONTROLLERS.get(n)
+        if need is not None and need != backend:
+            raise InputError(f"controller {n!r} runs only on the {need} backend (--robot {need})")
+    if not names:
+        raise InputError("no controllers to evaluate")
+    return names
+
+
+def _restrict_scenario(scen: ScenarioConfig, settings: GridSettings) -> ScenarioConfig:
+    """The scenario with the grid's zone (one on a real arm) and test overrides applied."""
+    if settings.zone is not None or settings.backend != "sim":
+        # A real arm presses the one zone under its probe; the name is its label.
+        zone = scen.zone(settings.zone) if settings.zone is not None else scen.zones[0]
+        scen = dataclasses.replace(scen, zones=(zone,))
+    test = scen.test
+    seeds, references = settings.seeds, settings.references_N
+    if seeds is not None or references is not None:
+        test = TestConfig(references_N=tuple(float(r) for r in (references or test.references_N)),
+                          seeds=tuple(int(s) for s in (seeds if seeds is not None else test.seeds)),
+                          duration_s=test.duration_s)
+        scen = dataclasses.replace(scen, test=test)
+    if not test.seeds or not test.references_N:
+        raise InputError("the evaluation needs at least one seed and one reference")
+    return scen
+
+
+def _tuning_apart(tuning: TuningConfig, test_seeds: Sequence[int]) -> TuningConfig:
+    if set(tuning.seeds) & set(test_seeds):
+        # A baseline tuned on a test seed is scored on the very presses it was tuned on: move
+        # the clashing tuning seeds past every test seed (recorded in evaluation.json).
+        fresh = iter(range(max(*test_seeds, *tuning.seeds) + 1, 2**62))
+        tuning = dataclasses.replace(
+            tuning, seeds=tuple(next(fresh) if s in test_seeds else s for s in tuning.seeds))
+    return tuning
+
+
+def prepare_grid(
+    scenario: ScenarioConfig | str | Path | None,
+    module: AdaptationModule | str | Path | None,
+    settings: GridSettings | None = None,
+    *,
+    paper_module: AdaptationModule | str | Path | None = None,
+    tuned: TunedBaselines | None = None,
+) -> GridPlan:
+    """Check and resolve the grid before any press (bad input fails here, before any work).
+
+    Parameters
+    ----------
+    scenario : ScenarioConfig, path or None
+        The world (None: the built-in default scenario).
+    module : AdaptationModule, path of module.json, or None
+        Needed for ``module`` and ``module_paper``.
+    settings : GridSettings, optional
+        What to run (default :class:`GridSettings`()).
+    paper_module : AdaptationModule or path, optional
+        The module of the ``module_paper`` row (default: ``module``).
+    tuned : TunedBaselines, optional
+        Skip the search and use these baseline gains.
+
+    Raises
+    ------
+    InputError
+        On an unknown backend or controller, a controller that needs another backend, an empty
+        test grid, a missing module, a bad ``[controller]`` section, or a baseline search on a
+        real arm without ``tune_on_robot``.
+    """
+    settings = settings or GridSettings()
+    scen, label = _resolve_scenario(scenario)
+    backend = settings.backend
+    if backend not in factory.BACKENDS:
+        raise InputError(f"unknown robot backend {backend!r} (choose from: {', '.join(factory.BACKENDS)})")
+    hardware = backend != "sim"
+    names = _select_controllers(settings.controllers, backend)
+    scen = _restrict_scenario(scen, settings)
+    test = scen.test
+    uses_module = any(n.startswith("module") for n in names)
+    mod = _resolve_module(module) if uses_module else None
+    if uses_module and mod is None:
+        raise InputError("controllers 'module' and 'module_paper' need an adaptation module (module.json)")
+    mod_paper = _resolve_module(paper_module) if paper_module is not None and "module_paper" in names else mod
+    # Fail on a bad [controller] section before any work.
+    ControllerConfig.for_scenario(scen)
+    tuning = _tuning_apart(settings.tuning, test.seeds)
+    trials = tuple(Trial(z, r, s) for z in scen.zones for r in test.references_N for s in test.seeds)
+    need_tuning = tuned is None and any(n in _BASELINES for n in names)
+    n_tune = tuning_presses(scen, tuning, names) if need_tuning else 0
+    if need_tuning and hardware and not settings.tune_on_robot:
+        raise InputError(
+            f"fixed_pi/stiffness_sched need tuned gains, and tuning them on the arm takes {n_tune} presses: "
+            "pass the gains of a simulator evaluation (--baselines-from DIR/evaluation.json) or allow "
+            "the search on the arm (--tune-on-robot)"
+        )
+    return GridPlan(scenario=scen, scenario_label=label, settings=settings, controllers=names, module=mod,
+                    paper_module=mod_paper, tuning=tuning, tuned=tuned, trials=trials, tuning_presses=n_tune)
+
+
+# -- running: the oracle, one connection, the search, every press ----------------------
+
+
+class _Counter:
+    """Presses done, reported to ``progress`` as ``(done, total, message)``."""
+
+    def __init__(self, progress: ProgressFn, total: int) -> None:
+        self.progress, self.total, self.done = progress, total, 0
+
+    def report(self, message: str) -> None:
+        self.progress(self.done, self.total, message)
+
+    def tick(self, message: str) -> None:
+        self.done += 1
+        self.report(message)
+
+
+def _press_all(plan: GridPlan, tuned: TunedBaselines, oracle: PolicySet | None, robot: Robot | None,
+               counter: _Counter, log_path: LogPathFn | None, on_press: PressFn | None) -> list[dict[str, Any]]:
+    """Every controller on every trial, in order: the ``metrics.json`` records."""
+    scen, backend, source = plan.scenario, plan.settings.backend, plan.force_source
+    records: list[dict[str, Any]] = []
+    for name in plan.controllers:
+        module = plan.paper_module if name == "module_paper" else plan.module
+        for tr in plan.trials:
+            ctl = make_controller(name, tr.zone, scen, module=module, tuned=tuned, oracle=oracle, robot=robot)
+            log, m = run_press(scen, tr.zone, tr.reference_N, tr.seed, ctl, robot=robot,
+                               log_path=log_path(name, tr) if log_path is not None else None,
+                               metadata={"controller": name, "gain": str(getattr(ctl, "gain", ctl)),
+                                         "backend": backend, "force_source": source})
+            records.append(metrics_record(name, tr.zone.name, tr.zone.modeled, tr.reference_N, tr.seed, m,
+                                          force_source=source))
+            if on_press is not None:
+                on_press(name, tr, log, m)
+            settle = "never" if m.settling_time_s is None else f"{m.settling_time_s:.2f} s"
+            counter.tick(f"{name} {tr.zone.name} r={tr.reference_N:g} N seed {tr.seed}: settle {settle}")
+    return records
+
+
+def run_grid(
+    plan: GridPlan,
+    *,
+    oracle_policies: PolicySet | None = None,
+    progress: ProgressFn | None = None,
+    log_path: LogPathFn | None = None,
+    on_press: PressFn | None = None,
+) -> GridResult:
+    """Run every controller of ``plan`` on its trials.
+
+    On the simulator every press has a fresh arm of its zone and seed. On a real arm the one
+    arm makes every press, one after another, on the zone under the probe: it is connected
+    once (:func:`adaptforce.robots.factory.make_robot`), brought back to its start pose and
+    tared before each press, and closed at the end (also on errors).
+
+    Parameters
+    ----------
+    plan : GridPlan
+        From :func:`prepare_grid`.
+    oracle_policies : PolicySet, optional
+        Skip the oracle's value iteration and use these policies (solved on the true models).
+    progress : callable (done, total, message), optional
+        Presses done of :attr:`GridPlan.total_presses`.
+    log_path : callable (controller, trial) → path or None, optional
+        Where to write each press's CSV log (also when the press fails); default: no logs.
+    on_press : callable (controller, trial, log, metrics), optional
+        Called after every press of the grid (not the tuning presses).
+
+    Returns
+    -------
+    GridResult
+    """
+    scen, settings = plan.scenario, plan.settings
+    counter = _Counter(progress or no_progress, plan.total_presses)
+    oracle = oracle_policies
+    if "oracle_vi" in plan.controllers and oracle is None:
+        counter.report("value iteration on the true tissue models (oracle)")
+        oracle = solve_oracle_policies(scen, scen.test.references_N, grid=settings.oracle_grid)
+    if plan.hardware:
+        counter.report(f"connecting to {settings.backend} at {settings.host or scen.backend.get('host', '')}")
+    # One connection for the whole run, closed on every exit (a UR's script ends, a Franka's
+    # single client slot is freed); the simulator builds a fresh arm per press instead.
+    connection = (factory.make_robot(scen, backend=settings.backend, host=settings.host) if plan.hardware
+                  else contextlib.nullcontext())
+    with connection as robot:
+        tuned = plan.tuned
+        if plan.need_tuning:
+            tuned = tune_baselines(scen, plan.tuning, plan.controllers, robot=robot, tick=counter.tick)
+        tuned = tuned or TunedBaselines()
+        records = _press_all(plan, tuned, oracle, robot, counter, log_path, on_press)
+    return GridResult(plan=plan, records=records, tuned=tuned, oracle=oracle, presses=counter.done)

@@ -1,0 +1,293 @@
+"""Pipeline step: every controller on the same presses → ``metrics.json`` + Fig. 9 and the comparisons.
+
+:func:`evaluate` checks its inputs (:func:`adaptforce.evaluation.grid.prepare_grid`), runs the
+grid (:func:`adaptforce.evaluation.grid.run_grid`) with observers that write one CSV log per
+press and keep the first seed's force traces, then writes the tables and the provenance and
+draws the figures (:mod:`adaptforce.plots.experiments`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .. import artifacts
+from ..adaptation import AdaptationModule
+from ..config import ScenarioConfig, to_dict
+from ..evaluation.baselines import TunedBaselines, TuningConfig, baseline_parameters
+from ..evaluation.controllers import CONTROLLER_DESCRIPTIONS
+from ..evaluation.grid import GridPlan, GridResult, GridSettings, LogPathFn, prepare_grid, run_grid
+from ..evaluation.metrics import STEADY_WINDOW_S, EpisodeMetrics, settle_band_N
+from ..evaluation.oracle import oracle_solve_grid
+from ..evaluation.press import Trial
+from ..evaluation.summary import SummaryRow, goal_markdown, goal_table, summarize, summary_markdown
+from ..loop import EpisodeLog
+from ..plots import experiments as plots
+from ..progress import ProgressFn, no_progress
+from ..value_iteration import PolicySet
+
+__all__ = ["EvaluationResult", "evaluate"]
+
+
+@dataclass
+class EvaluationResult:
+    """What :func:`evaluate` produced.
+
+    Attributes
+    ----------
+    out_dir : Path
+    metrics_path : Path
+        ``metrics.json``: one record per (controller, zone, reference, seed).
+    records : list of dict
+        The same records.
+    summary : list of SummaryRow
+        Per controller and split (``modeled``, ``unseen``, ``all``).
+    figures : list of Path
+        The PNG files written.
+    tuned : TunedBaselines
+    controllers : tuple of str
+    wall_time_s : float
+    """
+
+    out_dir: Path
+    metrics_path: Path
+    records: list[dict[str, Any]]
+    summary: list[SummaryRow]
+    figures: list[Path]
+    tuned: TunedBaselines
+    controllers: tuple[str, ...]
+    wall_time_s: float = 0.0
+
+    def row(self, controller: str, split: str = "all") -> SummaryRow:
+        for r in self.summary:
+            if r.controller == controller and r.split == split:
+                return r
+        raise KeyError((controller, split))
+
+
+def _fname(v: float) -> str:
+    return f"{v:g}".replace(".", "p")
+
+
+def _log_paths(out: Path) -> LogPathFn:
+    """``out/logs/<controller>/<zone>_<r>N_seed<k>.csv`` for every press."""
+
+    def log_path(name: str, tr: Trial) -> Path:
+        return out / "logs" / name / f"{tr.zone.name}_{_fname(tr.reference_N)}N_seed{tr.seed}.csv"
+
+    return log_path
+
+
+class _Traces:
+    """The force traces of the first seed's presses, for the figures (an ``on_press`` observer)."""
+
+    def __init__(self, plan: GridPlan) -> None:
+        self.first_seed = plan.scenario.test.seeds[0]
+        self.duration_s = plan.scenario.test.duration_s
+        self.hardware = plan.hardware
+        self.traces: list[plots.ForceTrace] = []
+
+    def on_press(self, name: str, tr: Trial, log: EpisodeLog, m: EpisodeMetrics) -> None:
+        if tr.seed != self.first_seed:
+            return
+        w = log.time_s <= self.duration_s + 1e-9
+        # On a real arm the figures show the measured force (the only one there is).
+        shown = log.true_force_N[w] if not self.hardware else log.force_N[w]
+        self.traces.append(plots.ForceTrace(name, tr.zone.name, bool(tr.zone.modeled), tr.reference_N,
+                                            log.time_s[w], shown, None if self.hardware else log.force_N[w]))
+
+
+def _write_tables(out: Path, grid: GridResult) -> tuple[Path, list[SummaryRow]]:
+    """``metrics.json``, ``summary.json``, ``summary.md`` and ``goals.md``."""
+    plan, records = grid.plan, grid.records
+    metrics_path = artifacts.write_json(out / "metrics.json", records)
+    summary = summarize(records)
+    artifacts.write_json(out / "summary.json", {"schema_version": 1, "rows": [r.as_dict() for r in summary],
+                                                "goals": goal_table(summary)})
+    note = ("" if not plan.hardware else f"\nOn the {plan.settings.backend} arm: every metric is on the MEASURED "
+            "force (sensor noise included); the true contact force is unknown on a real arm.\n")
+    artifacts.write_text(out / "summary.md", summary_markdown(summary) + note)
+    artifacts.write_text(out / "goals.md", goal_markdown(summary))
+    return metrics_path, summary
+
+
+def _provenance(grid: GridResult, scenario_name: str) -> dict[str, Any]:
+    """The content of ``evaluation.json``: settings, tuned gains, the oracle's grid, the metrics' force."""
+    plan, tuned, oracle = grid.plan, grid.tuned, grid.oracle
+    scen, names, settings, hardware = plan.scenario, plan.controllers, plan.settings, plan.hardware
+    backend, test = settings.backend, scen.test
+    descriptions = {n: CONTROLLER_DESCRIPTIONS[n] for n in names}
+    params = baseline_parameters(names, tuned)
+    for n, m_ in (("module", plan.module), ("module_paper", plan.paper_module)):
+        if n in names and m_ is not None:  # which policies each module row learned from
+            params.setdefault(n, {})["module_trained_on"] = (getattr(m_, "training", None) or {}).get("source")
+    return {
+        "schema_version": 1,
+        "backend": backend,
+        "host": (settings.host or scen.backend.get("host")) if hardware else None,
+        "scenario": {
+            "name": scenario_name, "n_zones": len(scen.zones), "n_modeled": len(scen.modeled_zones),
+            "zones": [{"name": z.name, "modeled": z.modeled} for z in scen.zones],
+            "references_N": list(test.references_N), "seeds": list(test.seeds), "duration_s": test.duration_s,
+            "noise_std_N": scen.sensor.noise_std_N, "command_delay_steps": scen.robot.command_delay_steps,
+            "sensor_delay_steps": scen.sensor.delay_steps,
+            "tracking_time_constant_s": scen.robot.tracking_time_constant_s, "period_s": scen.robot.period_s,
+        },
+        "controllers": {n: {"description": descriptions[n], **params.get(n, {})} for n in names},
+        "tuning": {**to_dict(plan.tuning), "tuning_presses": plan.tuning_presses,
+                   "fixed_candidates": list(tuned.fixed_candidates),
+                   "schedule_candidates": list(tuned.schedule_candidates)},
+        "oracle": ({"grid": oracle_solve_grid(scen, test.references_N, settings.oracle_grid),
+                    "zones": list(oracle.zones), "x_points": len(oracle.x_m),
+                    "kp_points": len(oracle.kp_grid), "references_N": list(test.references_N)}
+                   if "oracle_vi" in names and oracle is not None else None),
+        "metrics": {"settle_band": "max(0.05*r, 0.5 N)", "steady_window_s": STEADY_WINDOW_S,
+                    "force_source": plan.force_source,
+                    "force": "true contact force of the simulator" if not hardware
+                    else f"MEASURED force of the {backend} arm (its true contact force is unknown)"},
+    }
+
+
+def _draw_figures(figs_dir: Path, grid: GridResult, traces: Sequence[plots.ForceTrace]) -> list[Path]:
+    """Fig. 9 per controller, and with several controllers the overlay and the box plots."""
+    plan = grid.plan
+    names, test, backend = plan.controllers, plan.scenario.test, plan.settings.backend
+    figures: list[Path] = []
+    force_label = "true contact force [N]" if not plan.hardware else f"MEASURED force ({backend}) [N]"
+    on_arm = f", {backend} arm" if plan.hardware else ""
+    for name in names:
+        mine = [t for t in traces if t.controller == name]
+        figures.append(plots.plot_force_responses(mine, figs_dir / f"fig9_{name}.png",
+                                                  title=f"{name} (seed {test.seeds[0]}{on_arm})",
+                                                  band_N=settle_band_N, force_label=force_label))
+    if len(names) > 1:
+        r_hi = max(test.references_N)
+        figures.append(plots.plot_controller_overlay(traces, figs_dir / f"comparison_overlay_{_fname(r_hi)}N.png",
+                                                     reference_N=r_hi, force_label=force_label))
+        figures.append(plots.plot_metric_comparison(
+            grid.records, figs_dir / "comparison_boxplots.png", duration_s=test.duration_s,
+            goals={"settling_time_s": 1.0, "overshoot_N": 1.0, "steady_state_rmse_N": 0.3}))
+    return figures
+
+
+def evaluate(
+    scenario: ScenarioConfig | str | Path | None,
+    module: AdaptationModule | str | Path | None,
+    out_dir: str | Path,
+    *,
+    controllers: Sequence[str] | None = None,
+    seeds: Sequence[int] | None = None,
+    references_N: Sequence[float] | None = None,
+    tuning: TuningConfig | None = None,
+    tuned: TunedBaselines | None = None,
+    oracle_policies: PolicySet | None = None,
+    oracle_grid: Mapping[str, Any] | None = None,
+    write_logs: bool = True,
+    scenario_name: str | None = None,
+    backend: str = "sim",
+    host: str | None = None,
+    zone: str | None = None,
+    tune_on_robot: bool = False,
+    paper_module: AdaptationModule | str | Path | None = None,
+    progress: ProgressFn | None = None,
+) -> EvaluationResult:
+    """Run every controller on the same trials and write the experiment's artifacts.
+
+    For every zone × reference × seed of the scenario's ``[test]`` section, each controller
+    presses once on the simulator (same seed: same sensor noise and surface motion): start
+    above the surface, approach, regulate until ``duration_s``, retract.
+
+    On a real arm (``backend="ur"`` or ``"franka"``) the one arm makes every press, one after
+    another, on the zone under the probe (``zone``: a label, default the scenario's first
+    zone); a "seed" is then only a repetition. The arm is connected once, brought back to its
+    start pose and tared before each press, and closed at the end (also on errors). The true
+    force is unknown there: every metric is on the MEASURED force (``force_source =
+    "measured"`` in each record). The baselines are not tuned on a person unless asked
+    (``tune_on_robot``): pass ``tuned`` (for example
+    :func:`~adaptforce.evaluation.baselines.load_tuned_baselines` of a simulator evaluation) instead.
+
+    Parameters
+    ----------
+    scenario : ScenarioConfig, path or None
+        The world (None: the built-in default scenario).
+    module : AdaptationModule, path of module.json, or None
+        Needed for ``module`` and ``module_paper``.
+    paper_module : AdaptationModule or path, optional
+        The module of the ``module_paper`` row (default: ``module``). ``adaptforce demo`` passes
+        the module trained on the paper's value iteration here, and as ``module`` the one trained
+        on latency-aware value iteration (:meth:`adaptforce.value_iteration.SolveConfig.latency_aware`).
+    out_dir : path
+        Output folder (created).
+    controllers : sequence of str, optional
+        Any of :data:`~adaptforce.evaluation.CONTROLLERS`: ``fixed_pi``, ``stiffness_sched``,
+        ``oracle_vi``, ``module_paper``, ``module``, and on a UR arm ``ur_force_mode``
+        (descriptions in :data:`~adaptforce.evaluation.CONTROLLER_DESCRIPTIONS`). Default: all of
+        :data:`~adaptforce.evaluation.CONTROLLERS` on the simulator,
+        :data:`~adaptforce.evaluation.HARDWARE_DEFAULT_CONTROLLERS` on a real arm.
+    seeds, references_N : optional
+        Override ``[test] seeds`` / ``[test] references_N``.
+    tuning : TuningConfig, optional
+        The baseline search (default :class:`~adaptforce.evaluation.TuningConfig`()).
+    tuned : TunedBaselines, optional
+        Skip the search and use these baseline gains.
+    oracle_policies : PolicySet, optional
+        Skip the oracle's value iteration and use these policies (solved on the true models).
+    oracle_grid : mapping, optional
+        ``[grid]`` of the oracle's solve (default :data:`~adaptforce.evaluation.ORACLE_GRID`).
+    write_logs : bool
+        Write one CSV per press under ``out_dir/logs/<controller>/``.
+    scenario_name : str, optional
+        Name of the scenario in ``evaluation.json`` (default: its file name).
+    backend : {"sim", "ur", "franka"}
+        Where to press (:func:`adaptforce.robots.factory.make_robot`).
+    host : str, optional
+        The arm's address (default: the scenario's ``[backend] host``).
+    zone : str, optional
+        Evaluate on this zone of the scenario only. On a real arm: the label of the zone under
+        the probe (default: the scenario's first zone).
+    tune_on_robot : bool
+        Allow the baseline search on a real arm (it presses many times); without it,
+        ``fixed_pi``/``stiffness_sched`` on a real arm need ``tuned``.
+    progress : callable (done, total, message), optional
+
+    Returns
+    -------
+    EvaluationResult
+
+    Files written
+    -------------
+    ``metrics.json`` (DESIGN.md §4.4, plus ``controller``), ``summary.json`` / ``summary.md``
+    (the summary table), ``goals.md``, ``evaluation.json`` (settings, tuned gains, schema
+    version), ``logs/<controller>/<zone>_<r>N_seed<k>.csv``, and under ``figures/``:
+    ``fig9_<controller>.png`` (paper Fig. 9), ``comparison_overlay_<r>N.png`` and
+    ``comparison_boxplots.png``.
+    """
+    t_start = time.perf_counter()
+    progress = progress or no_progress
+    settings = GridSettings(
+        controllers=None if controllers is None else tuple(controllers),
+        seeds=None if seeds is None else tuple(seeds),
+        references_N=None if references_N is None else tuple(references_N),
+        tuning=tuning or TuningConfig(), oracle_grid=oracle_grid, backend=backend, host=host, zone=zone,
+        tune_on_robot=tune_on_robot,
+    )
+    plan = prepare_grid(scenario, module, settings, paper_module=paper_module, tuned=tuned)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    traces = _Traces(plan)
+    grid = run_grid(plan, oracle_policies=oracle_policies, progress=progress,
+                    log_path=_log_paths(out) if write_logs else None, on_press=traces.on_press)
+
+    metrics_path, summary = _write_tables(out, grid)
+    artifacts.write_json(out / "evaluation.json", _provenance(grid, scenario_name or plan.scenario_label))
+
+    total = plan.total_presses
+    progress(grid.presses, total, "figures")
+    figures = _draw_figures(out / "figures", grid, traces.traces)
+    progress(total, total, "done")
+    return EvaluationResult(out_dir=out, metrics_path=metrics_path, records=grid.records, summary=summary,
+                            figures=figures, tuned=grid.tuned, controllers=plan.controllers,
+                            wall_time_s=time.perf_counter() - t_start)
