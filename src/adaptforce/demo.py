@@ -23,12 +23,24 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .adaptation import TrainConfig
+from .artifacts import write_json
+from .config import ScenarioConfig, from_mapping, load_scenario
+from .evaluation import QUICK_TUNING, TuningConfig
+from .indentation import collect_indentation
+from .pipeline.evaluate import EvaluationResult, evaluate
+from .pipeline.fit import fit_and_save
+from .pipeline.train import train_from_file
+from .plots.policies import plot_policies
 from .progress import ProgressFn, no_progress
+from .report import write_report
+from .tissue import ZoneModel
+from .value_iteration import SolveConfig, solve_policies
 
 #: The steps, in order (the names shown in the progress).
 STEPS: tuple[str, ...] = ("collect", "fit", "solve", "train", "evaluate", "report")
@@ -103,7 +115,7 @@ class DemoResult:
 
     out_dir: Path
     report_path: Path
-    evaluation: Any
+    evaluation: EvaluationResult
     step_times_s: dict[str, float]
 
     @property
@@ -118,7 +130,7 @@ def run_demo(
     out_dir: str | Path,
     *,
     quick: bool = False,
-    scenario: Any = None,
+    scenario: ScenarioConfig | str | Path | None = None,
     settings: DemoSettings | None = None,
     progress: ProgressFn | None = None,
     on_step: StepFn | None = None,
@@ -147,13 +159,6 @@ def run_demo(
     -------
     DemoResult
     """
-    from .adaptation import TrainConfig, train_from_file
-    from .artifacts import write_json
-    from .config import ScenarioConfig, from_mapping, load_scenario
-    from .evaluation import QUICK_TUNING, TuningConfig, evaluate
-    from .indentation import collect_indentation, fit_and_save
-    from .report import write_report
-
     cfg = settings or (QUICK if quick else FULL)
     report = progress or no_progress
     step_cb = on_step or (lambda i, name: None)
@@ -207,10 +212,8 @@ def run_demo(
     return DemoResult(out_dir=out, report_path=report_path, evaluation=evaluation, step_times_s=times)
 
 
-def evaluation_name(scenario: Any, name: str | None) -> str:
+def evaluation_name(scenario: ScenarioConfig | str | Path | None, name: str | None) -> str:
     """How the report names the scenario."""
-    from .config import ScenarioConfig
-
     if name:
         return name
     if scenario is None:
@@ -218,7 +221,7 @@ def evaluation_name(scenario: Any, name: str | None) -> str:
     return "custom" if isinstance(scenario, ScenarioConfig) else Path(str(scenario)).name
 
 
-def _widened_grid(zone_models: Any, config: Any) -> Any:
+def _widened_grid(zone_models: Sequence[ZoneModel], config: SolveConfig) -> SolveConfig:
     """The solve config with its depth range widened so that every zone reaches every reference.
 
     The paper's 20 mm are too shallow for the softest fitted zone at 24 N; rather than keep
@@ -240,25 +243,18 @@ def _widened_grid(zone_models: Any, config: Any) -> Any:
     return dataclasses.replace(config, grid=new_grid)
 
 
-def _solve(zone_models: Any, solve_tables: dict[str, Any], path: Path, progress: ProgressFn, *,
-           latency_from: Any = None) -> Path:
+def _solve(zone_models: Sequence[ZoneModel], solve_tables: dict[str, Any], path: Path, progress: ProgressFn, *,
+           latency_from: ScenarioConfig | None = None) -> Path:
     """Solve the policies, save them and draw Fig. 7 (through the solver's own helpers).
 
     ``latency_from``: a scenario; solve the latency-aware problem of its robot instead
     (:meth:`~adaptforce.value_iteration.SolveConfig.latency_aware` on top of ``solve_tables``).
     """
-    from . import value_iteration as vi
-    from .config import from_mapping
-
-    config = from_mapping(vi.SolveConfig, solve_tables, where="demo solve settings:")
+    config = from_mapping(SolveConfig, solve_tables, where="demo solve settings:")
     if latency_from is not None:
-        config = vi.SolveConfig.latency_aware(latency_from, base=config)
+        config = SolveConfig.latency_aware(latency_from, base=config)
     config = _widened_grid(zone_models, config)
-    policy_set = vi.solve_policies(zone_models, config, progress=progress)
+    policy_set = solve_policies(zone_models, config, progress=progress)
     policy_set.save(path)
-    try:
-        from .plots.policies import plot_policies
-    except ImportError:  # the policies figure is optional for the pipeline
-        return path
     plot_policies(policy_set, path.with_suffix(".png"))
     return path

@@ -6,7 +6,14 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
+from rich.table import Table
 
+from ..config import load_scenario
+from ..errors import InputError
+from ..indentation import check_speeds, collect_indentation
+from ..progress import rich_progress
+from ..robots.factory import BACKENDS
 from ._common import HostOpt, RobotOpt, ScenarioOpt, console
 
 HELP = (
@@ -52,19 +59,10 @@ def register(app: typer.Typer) -> None:
         robot: RobotOpt = "sim",
         host: HostOpt = None,
     ) -> None:
-        from rich.markup import escape
-        from rich.table import Table
-
-        from ..config import load_scenario
-        from ..errors import InputError
-        from ..indentation import check_speeds, collect_indentation
-        from ..progress import rich_progress
-
         if trials is not None and trials < 1:
             raise InputError(f"--trials must be at least 1, got {trials}")
         if seed < 0:
             raise InputError(f"--seed must be >= 0, got {seed}")
-        from ..robots.factory import BACKENDS
 
         if robot not in BACKENDS:
             raise InputError(f"--robot {robot!r}: choose from {', '.join(BACKENDS)}")

@@ -7,7 +7,11 @@ from typing import Annotated
 
 import typer
 
+from ..config import load_scenario
+from ..demo import STEPS, run_demo
+from ..progress import rich_progress
 from ._common import ScenarioOpt, console
+from .evaluate import goal_table
 
 _EPILOG = (
     "Examples:\n\n"
@@ -32,16 +36,10 @@ def register(app: typer.Typer) -> None:
         scenario: ScenarioOpt = None,
     ) -> None:
         """Run collect → fit → solve → train → evaluate → report on the simulator; writes DIR/report.md."""
-        from ..config import load_scenario
-        from ..demo import STEPS, run_demo
-        from ..progress import rich_progress
-        from .evaluate import goal_table
-
         scen = load_scenario(scenario)  # a bad scenario file fails here, before any work
         current = {"step": ""}
 
         with rich_progress("demo", transient=True) as bar:
-
             def on_step(i: int, name: str) -> None:
                 current["step"] = f"step {i + 1}/{len(STEPS)} {name}"
                 bar(0, 1, current["step"])

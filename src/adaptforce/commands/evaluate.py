@@ -7,8 +7,16 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.table import Table
 
+from ..adaptation import AdaptationModule
+from ..config import load_scenario
 from ..errors import InputError
+from ..evaluation import CONTROLLERS, GOALS, HARDWARE_DEFAULT_CONTROLLERS, format_goal_value, load_tuned_baselines
+from ..evaluation import goal_table as goals
+from ..pipeline.evaluate import evaluate as run_evaluation
+from ..progress import rich_progress
+from ..robots.factory import BACKENDS
 from ._common import HostOpt, RobotOpt, ScenarioOpt, console
 
 _EPILOG = (
@@ -70,10 +78,7 @@ def _floats(values: list[str] | None, what: str) -> list[float] | None:
 
 def goal_table(rows: Sequence[Any]) -> Any:
     """The goal table (PASS/FAIL per goal and controller) as a rich Table for the terminal."""
-    from rich.table import Table
 
-    from ..evaluation import GOALS, format_goal_value
-    from ..evaluation import goal_table as goals
 
     table = Table(title="Goals on every press of this run", title_justify="left")
     table.add_column("controller", no_wrap=True)
@@ -150,12 +155,6 @@ def register(app: typer.Typer) -> None:
         with --robot). Metrics are on the TRUE contact force (on a real arm: the MEASURED force):
         settling time, overshoot, steady-state RMS error, retracts.
         """
-        from ..adaptation import AdaptationModule
-        from ..config import load_scenario
-        from ..evaluation import CONTROLLERS, HARDWARE_DEFAULT_CONTROLLERS, load_tuned_baselines
-        from ..evaluation import evaluate as run_evaluation
-        from ..progress import rich_progress
-        from ..robots.factory import BACKENDS
 
         if robot not in BACKENDS:
             raise InputError(f"--robot {robot!r}: choose from {', '.join(BACKENDS)}")

@@ -7,7 +7,12 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
+from rich.table import Table
 
+from ..errors import InputError
+from ..pipeline.fit import fit_and_save
+from ..progress import rich_progress
 from ._common import console
 
 HELP = (
@@ -37,13 +42,6 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path, typer.Option("--out", help="models.json to write; the plot goes beside it (.png).")],
         plot: Annotated[bool, typer.Option("--plot/--no-plot", help="Also write the force-depth figure.")] = True,
     ) -> None:
-        from rich.markup import escape
-        from rich.table import Table
-
-        from ..errors import InputError
-        from ..indentation import fit_and_save
-        from ..progress import rich_progress
-
         if out.is_dir():
             raise InputError(f"{out}: --out must be a file such as models.json, not a folder")
         with rich_progress("fit", transient=True) as progress:

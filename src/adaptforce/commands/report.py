@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from ..report import write_report
 from ._common import console
 
 
@@ -26,7 +27,6 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Write DIR/report.md: every figure in DIR (tissue fits, policies, training, Fig. 9) and the
         comparison table, with short explanations. Needs no computation; safe to re-run."""
-        from ..report import write_report
 
         path = write_report(run_dir)
         console.print(f"wrote [bold]{path}[/]")

@@ -9,7 +9,10 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
+from ..config import load_scenario
 from ..errors import AdaptforceError
+from ..progress import rich_progress
+from ..robots.commissioning import commission_robot
 from ._common import ScenarioOpt, console
 
 _EPILOG = (
@@ -68,10 +71,6 @@ def register(app: typer.Typer) -> None:
         ] = 1.0,
     ) -> None:
         """Commission an arm: connect, read its state, listen at rest, run the protocol checker."""
-        from ..config import load_scenario
-        from ..progress import rich_progress
-        from ..robots.commissioning import commission_robot
-
         sc = load_scenario(Path(scenario) if scenario else None)
         with rich_progress("check-robot", transient=True) as progress:
             samples = max(2, round(listen_s / sc.robot.period_s))

@@ -6,7 +6,14 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
+from ..config import load_scenario
+from ..control import PRESETS, ControllerConfig
+from ..errors import InputError
+from ..loop import ReferenceProfile
+from ..pipeline.gains import gain_from_spec
+from ..pipeline.run import check_session, run_session
 from ._common import HostOpt, RobotOpt, ScenarioOpt, console
 
 HELP = (
@@ -79,13 +86,6 @@ def register(app: typer.Typer) -> None:
             bool, typer.Option("--retract/--no-retract", help="Retract to the safety height after the run."),
         ] = True,
     ) -> None:
-        from rich.markup import escape
-
-        from ..config import load_scenario
-        from ..control.controller import PRESETS, ControllerConfig, gain_from_spec
-        from ..errors import InputError
-        from ..loop import ReferenceProfile, check_session, run_session
-
         if (module is None) == (gain is None):
             raise InputError("give exactly one of --module FILE or --gain SPEC (for example --gain fixed:0.002)")
         if (reference_n is None) == (profile is None):

@@ -6,7 +6,14 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
+from rich.table import Table
 
+from ..config import load_scenario
+from ..errors import InputError
+from ..pipeline.solve import solve_and_save
+from ..progress import rich_progress
+from ..value_iteration import SolveConfig
 from ._common import ScenarioOpt, console
 
 HELP = (
@@ -60,14 +67,6 @@ def register(app: typer.Typer) -> None:
         ] = False,
         scenario: ScenarioOpt = None,
     ) -> None:
-        from rich.markup import escape
-        from rich.table import Table
-
-        from ..config import load_scenario
-        from ..errors import InputError
-        from ..progress import rich_progress
-        from ..value_iteration import SolveConfig, solve_and_save
-
         if scenario is not None and not latency_aware:
             raise InputError("--scenario only matters with --latency-aware (it gives the robot's loop latency)")
         cfg = SolveConfig.load(config)

@@ -6,8 +6,15 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich import box
+from rich.markup import escape
+from rich.table import Table
 
+from ..adaptation import load_train_config
 from ..errors import InputError
+from ..pipeline.train import train_from_file
+from ..progress import rich_progress
+from ..value_iteration import load_policies
 from ._common import console
 
 _EPILOG = (
@@ -76,9 +83,6 @@ def register(app: typer.Typer) -> None:
         the fit per zone (R², MAE, worst point) and the leave-one-zone-out generalization, and
         writes module.json (weights, normalization, Kp range, settings, losses) plus figures.
         """
-        from ..adaptation import load_train_config, train_from_file
-        from ..progress import rich_progress
-        from ..value_iteration import load_policies
 
         overrides: dict[str, Any] = {}
         if epochs is not None:
@@ -110,10 +114,6 @@ def _check_jax() -> None:
 
 
 def _summary(run: Any) -> None:
-    from rich import box
-    from rich.markup import escape
-    from rich.table import Table
-
     res = run.result
     mod = res.module
     cfg = res.config
