@@ -41,7 +41,7 @@ from ..config import IndentationConfig
 from .collect import CollectResult, RobotFactory, ZoneCollection, collect_indentation, sim_factory
 from .contact import ContactEstimate, locate_contact
 from .csv_format import CSV_COLUMNS, IndentationData, TrialCurve, read_indentation_csv, write_indentation_csv
-from .fit import AveragedCurve, average_indentation, fit_indentation
+from .fit import AveragedCurve, average_indentation, fit_indentation, fit_zone_model, read_indentation_files
 from .protocol import IndentationTrial, check_speeds, indent_once
 
 __all__ = [
@@ -61,9 +61,11 @@ __all__ = [
     "collect_indentation",
     "fit_and_save",
     "fit_indentation",
+    "fit_zone_model",
     "indent_once",
     "locate_contact",
     "read_indentation_csv",
+    "read_indentation_files",
     "sim_factory",
     "write_indentation_csv",
 ]

@@ -44,14 +44,22 @@ def average_indentation(data: IndentationData, *, n_points: int = 200) -> Averag
     return AveragedCurve(data.zone, d, m, s, data.n_trials)
 
 
-def _zone_model(data: IndentationData, curve: AveragedCurve) -> ZoneModel:
+def fit_zone_model(data: IndentationData, curve: AveragedCurve) -> ZoneModel:
+    """The zone's tissue model fitted to its averaged curve, with the file's metadata."""
     fit: FitResult = fit_tissue_model(curve.depth_m, curve.mean_force_N, source=str(data.path))
     meta = {k: v for k, v in data.metadata.items() if k not in ("zone", "trials")}
     meta["source"] = data.path.name
     return ZoneModel(name=data.zone, model=fit.model, fit=fit, n_trials=data.n_trials, modeled=True, metadata=meta)
 
 
-def _read_all(csv_paths: Iterable[str | Path]) -> list[IndentationData]:
+def read_indentation_files(csv_paths: Iterable[str | Path]) -> list[IndentationData]:
+    """Read every indentation CSV; at least one file, and one file per zone.
+
+    Raises
+    ------
+    InputError
+        No file, a bad file (named), or two files of the same zone.
+    """
     datas = [read_indentation_csv(p) for p in csv_paths]
     if not datas:
         raise InputError("no indentation CSV files given")
@@ -75,4 +83,4 @@ def fit_indentation(csv_paths: Iterable[str | Path], *, n_points: int = 200) -> 
     InputError
         Naming the file, on any problem with its contents or the fit.
     """
-    return [_zone_model(d, average_indentation(d, n_points=n_points)) for d in _read_all(csv_paths)]
+    return [fit_zone_model(d, average_indentation(d, n_points=n_points)) for d in read_indentation_files(csv_paths)]

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..indentation.fit import AveragedCurve, _read_all, _zone_model, average_indentation
+from ..indentation.fit import AveragedCurve, average_indentation, fit_zone_model, read_indentation_files
 from ..plots.tissue import plot_tissue_fits
 from ..progress import ProgressFn, no_progress
 from ..tissue import ZoneModel, save_models
@@ -37,12 +37,12 @@ def fit_and_save(
     The figure goes to ``out_path`` with the suffix ``.png`` (``models.json`` → ``models.png``).
     """
     report = progress or no_progress
-    datas = _read_all(csv_paths)
+    datas = read_indentation_files(csv_paths)
     models, curves = [], []
     report(0, len(datas), "")
     for i, d in enumerate(datas):
         curve = average_indentation(d, n_points=n_points)
-        models.append(_zone_model(d, curve))
+        models.append(fit_zone_model(d, curve))
         curves.append(curve)
         report(i + 1, len(datas), d.zone)
     out = Path(out_path)
