@@ -27,14 +27,14 @@ from .errors import ArtifactError
 def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[Any]]:
     """Open a temporary file beside ``path``; on success rename it onto ``path``.
 
+    On an exception the temporary file is removed and ``path`` is left untouched.
+
     Parameters
     ----------
     path
         Destination. Parent folders are created.
     mode
         ``"w"`` (text, UTF-8) or ``"wb"``.
-
-    On an exception the temporary file is removed and ``path`` is left untouched.
     """
     if mode not in ("w", "wb"):
         raise ValueError(f"atomic_open mode must be 'w' or 'wb', not {mode!r}")

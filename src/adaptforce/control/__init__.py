@@ -22,6 +22,7 @@ module               concept
 from .._compat import moved_names
 from .config import PRESETS, ControllerConfig, estimate_loop_latency_s
 from .controller import ControlOutput, HybridController
+from .force_mode import ForceModeBaseline
 from .gains import FixedGain, GainPolicy, KpPredictor, ModuleGain, PolicyTable, StiffnessScheduledGain, TabularGain
 from .modes import Mode, ModeConfig, ModeMachine, Transition
 from .pid import PID, PIDGains
@@ -45,6 +46,7 @@ __all__ = [
     "Fault",
     "FilteredStiffness",
     "FixedGain",
+    "ForceModeBaseline",
     "GainPolicy",
     "HybridController",
     "KpPredictor",

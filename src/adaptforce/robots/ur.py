@@ -206,6 +206,8 @@ def _import_rtde() -> tuple[Any, Any]:
 class URBackend:
     """A UR arm as a :class:`~adaptforce.robots.protocol.Robot` (see the module docstring).
 
+    Use it as a context manager, or call :meth:`close`, so that the control script stops.
+
     Parameters
     ----------
     config : URConfig
@@ -219,8 +221,6 @@ class URBackend:
     sensor : ForceSensor, optional
         The external sensor when ``force_source = "external"`` (default: built from
         ``config.external_sensor``).
-
-    Use it as a context manager, or call :meth:`close`, so that the control script stops.
     """
 
     def __init__(
