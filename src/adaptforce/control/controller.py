@@ -1,4 +1,4 @@
-"""The hybrid adaptive force controller (paper §II-A, §II-E) and its gain policies.
+"""The hybrid adaptive force controller (paper §II-A, §II-E): modes, PID, gain cap, detector, safety.
 
 System state
     mode (APPROACH / REGULATE / RETRACT / STOP), the PID's integral and derivative filter,
