@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from cli_helpers import assert_one_line_error, run_cli
+
+from .cli_helpers import assert_one_line_error, run_cli
 
 ZONES = """
 [[zones]]

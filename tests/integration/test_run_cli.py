@@ -7,9 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_helpers import assert_one_line_error, run_cli
 
 from adaptforce.loop import EpisodeLog
+
+from .cli_helpers import assert_one_line_error, run_cli
 
 
 def test_a_press_on_the_simulator(tmp_path: Path, capsys, monkeypatch):

@@ -7,10 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_helpers import assert_one_line_error, run_cli
 
 from adaptforce.tissue import TissueModel, ZoneModel, save_models
 from adaptforce.value_iteration import load_policies
+
+from .cli_helpers import assert_one_line_error, run_cli
 
 SMALL = "[grid]\nx_points = 201\nkp_points = 200\n[solver]\nreferences_N = [5.0, 10.0, 15.0, 20.0]\n"
 

@@ -15,7 +15,7 @@ from adaptforce.config import load_scenario
 from adaptforce.errors import InputError
 from adaptforce.robots.franka import FrankaConfig
 
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
 
 
 def scenario_with_backend(tmp_path: Path, backend: str, extra: str = "") -> object:
