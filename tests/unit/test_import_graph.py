@@ -126,10 +126,7 @@ def test_every_import_resolves_to_a_module() -> None:
 
 
 def test_no_import_runs_uphill() -> None:
-    uphill = [f"{a}:{line} imports {b}" for a, b, line, _ in EDGES
-              if b in MODULES and floor(b) > floor(a)
-              # A package's __init__ may import its own submodules (re-exports); that is not up.
-              and not (b.startswith(a + ".") and _is_package(a))]
+    uphill = [f"{a}:{line} imports {b}" for a, b, line, _ in EDGES if b in MODULES and floor(b) > floor(a)]
     assert not uphill, "imports that run uphill:\n" + "\n".join(uphill)
 
 
