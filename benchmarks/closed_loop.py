@@ -56,22 +56,49 @@ def _progress(label: str) -> Callable[[int, int, str], None]:
     return report
 
 
-WORLDS = ("default", "delay", "noise")
+WORLDS = ("default", "delay", "noise", "underestimate", "breathing", "unseen")
+WORLD_NOTES = {
+    "default": "the default scenario",
+    "delay": "2 periods of command and 2 of sensor delay, 40 ms lag",
+    "noise": "force noise σ = 0.3 N",
+    "underestimate": "the arm travels 1.3× the commanded distance: the command path is 30 % stiffer than the "
+                     "detector's ŝ (a stiffness under-estimate of 23 %)",
+    "breathing": "1.5 mm of surface motion at 0.25 Hz on every zone",
+    "unseen": "other tissue (very soft to bony, two relaxation times, up to 45 % relaxing), 2+1 periods of "
+              "delay, 30 ms lag, σ = 0.2 N with a 0.3 N bias, 1 mm breathing at 0.2 Hz",
+}
 
 
 def world(name: str, scenario: Path | None = None) -> Any:
     """The scenario of a named world (or of a file)."""
     import dataclasses
 
-    from adaptforce.config import load_scenario
+    from adaptforce.config import ForceModel, PronyTerm, SurfaceMotion, load_scenario
 
     base = load_scenario(scenario)
+    rep = dataclasses.replace
     if name == "delay":
-        return dataclasses.replace(
-            base, robot=dataclasses.replace(base.robot, command_delay_steps=2, tracking_time_constant_s=0.04),
-            sensor=dataclasses.replace(base.sensor, delay_steps=2))
+        return rep(base, robot=rep(base.robot, command_delay_steps=2, tracking_time_constant_s=0.04),
+                   sensor=rep(base.sensor, delay_steps=2))
     if name == "noise":
-        return dataclasses.replace(base, sensor=dataclasses.replace(base.sensor, noise_std_N=0.3))
+        return rep(base, sensor=rep(base.sensor, noise_std_N=0.3))
+    if name == "underestimate":
+        return rep(base, robot=rep(base.robot, velocity_gain=1.3))
+    if name == "breathing":
+        return rep(base, zones=tuple(rep(z, surface_motion=SurfaceMotion(amplitude_m=0.0015, frequency_Hz=0.25))
+                                     for z in base.zones))
+    if name == "unseen":
+        # Tissue none of the built-in zones has: from a soft belly to thin tissue on bone, with two
+        # relaxation times; the modeled flags stay as in the base, so the modules train on the first three.
+        laws = [(1.5, -120.0), (3.0, -420.0), (0.8, -150.0), (4.0, -520.0), (1.0, -300.0)]
+        relax = [((0.30, 0.2), (0.15, 2.5)), ((0.2, 0.1), (0.1, 1.5)), ((0.35, 0.3), (0.1, 3.0)),
+                 ((0.15, 0.15), (0.1, 1.0)), ((0.25, 0.5), (0.2, 2.0))]
+        zones = tuple(rep(z, force_model=ForceModel(a=a, b=b, c=-a),
+                          relaxation=tuple(PronyTerm(g=g, tau_s=t) for g, t in rl),
+                          surface_motion=SurfaceMotion(amplitude_m=0.001, frequency_Hz=0.2))
+                      for z, (a, b), rl in zip(base.zones, laws, relax, strict=False))
+        return rep(base, zones=zones, robot=rep(base.robot, command_delay_steps=2, tracking_time_constant_s=0.03),
+                   sensor=rep(base.sensor, noise_std_N=0.2, bias_N=0.3))
     return base
 
 

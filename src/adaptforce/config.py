@@ -214,7 +214,8 @@ class RobotConfig:
     """A position-controlled arm, seen along the probe axis.
 
     The simulator tracks the commanded position with ``command_delay_steps`` whole periods of
-    delay, then a first-order lag of ``tracking_time_constant_s``, limited to ``max_speed_m_s``.
+    delay, then a first-order lag of ``tracking_time_constant_s``, limited to ``max_speed_m_s``;
+    ``velocity_gain`` scales the commanded travel (1 on a well-calibrated arm).
     """
 
     period_s: float = param(0.01, doc="control period", gt=0.0, le=0.1)
@@ -224,6 +225,9 @@ class RobotConfig:
     command_delay_steps: int = param(1, doc="control periods between a command and its effect", ge=0, le=50)
     max_speed_m_s: float = param(0.05, doc="speed limit of the probe", gt=0.0, le=1.0)
     start_height_m: float = param(0.005, doc="probe tip above the surface at t = 0", ge=0.0, le=0.2)
+    velocity_gain: float = param(
+        1.0, doc="simulator: actual probe travel per commanded travel (≠ 1: a mis-scaled velocity interface, "
+        "so that the command path is stiffer or softer than the detector sees)", gt=0.0, le=3.0)
 
 
 @dataclass(frozen=True)

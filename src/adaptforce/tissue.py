@@ -68,6 +68,23 @@ class TissueModel:
         return {"a": self.a, "b": self.b, "c": self.c}
 
 
+def stiffening_offset_N(models: Sequence[TissueModel]) -> float | None:
+    """The offset f₀ [N] of the stiffness law s = β·(f + f₀) that fitted tissue models imply.
+
+    For ``f = a·exp(−b·x) + c`` the tangent stiffness is ``−b·(f − c)``: f₀ = −c. The median
+    over the models is what a detector that predicts the stiffness at another force should
+    assume (the built-in forearm zones give about 1 N; a stiff gel block can give 25–80 N).
+
+    Returns None when the models do not stiffen with depth (b ≥ 0) or give no positive −c, so
+    that the caller keeps its default rather than a meaningless offset.
+    """
+    offsets = sorted(-m.c for m in models if m.b < 0 and math.isfinite(m.c) and -m.c > 0)
+    if not offsets:
+        return None
+    n = len(offsets)
+    return float(offsets[n // 2] if n % 2 else 0.5 * (offsets[n // 2 - 1] + offsets[n // 2]))
+
+
 @dataclass(frozen=True)
 class FitResult:
     """A fitted :class:`TissueModel` and its quality.

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from adaptforce.evaluation import CONTROLLERS
+
 
 def _cli(monkeypatch: pytest.MonkeyPatch, *args: str) -> int:
     from adaptforce import cli
@@ -39,10 +41,9 @@ def test_demo_quick_writes_every_artifact(demo_dir: Path) -> None:
     assert sorted(p.stem for p in (demo_dir / "indentation").glob("*.csv")) == [
         "forearm_dorsal", "forearm_volar", "upper_arm"]  # the modeled zones of the default scenario
     records = json.loads((demo_dir / "metrics.json").read_text())
-    # --quick: 5 controllers × 5 zones × 2 references × 1 seed.
-    assert len(records) == 50
-    assert {r["controller"] for r in records} == {"fixed_pi", "stiffness_sched", "oracle_vi", "module_paper",
-                                                  "module"}
+    # --quick: every controller × 5 zones × 2 references × 1 seed.
+    assert len(records) == len(CONTROLLERS) * 5 * 2
+    assert {r["controller"] for r in records} == set(CONTROLLERS)
     assert {r["modeled"] for r in records if r["zone"] in ("wrist_dorsal", "elbow_lateral")} == {False}
 
 
@@ -57,7 +58,7 @@ def test_report_embeds_every_figure_and_the_table(demo_dir: Path) -> None:
     # Fig. 6 (tissue fits), the training curves, Fig. 9 of every controller, the comparison.
     assert "models.png" in names
     assert any("train" in n for n in names)
-    assert {f"fig9_{c}.png" for c in ("fixed_pi", "stiffness_sched", "oracle_vi", "module_paper", "module")} <= names
+    assert {f"fig9_{c}.png" for c in CONTROLLERS} <= names
     assert "comparison_boxplots.png" in names
     for section in ("## Results at a glance", "## Tissue models", "## Experiments", "## Comparison"):
         assert section in text, section

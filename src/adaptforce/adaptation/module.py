@@ -267,8 +267,24 @@ class AdaptationModule:
         return float(out) if out.ndim == 0 else out
 
     def _guarded_scalar(self, r: float, f: float, s: float) -> float:
+        return self.predict_guarded_source(r, f, s)[0]
+
+    def predict_guarded_source(self, reference_N: float, force_N: float,
+                               stiffness_N_m: float) -> tuple[float, str | None]:
+        """:meth:`predict_guarded` for scalars, with what set the gain besides the network.
+
+        Returns
+        -------
+        kp : float
+            As :meth:`predict_guarded` [m/(N·s)].
+        source : {None, "floor", "clip"}
+            ``"floor"``: the no-stall floor raised the network's gain; ``"clip"``: the trained
+            Kp range cut it; None: the network's own output (after the support clamp, which
+            keeps its loop gain).
+        """
+        r, f, s = float(reference_N), float(force_N), float(stiffness_N_m)
         if not (-_MAX_INPUT < r < _MAX_INPUT and -_MAX_INPUT < f < _MAX_INPUT and -_MAX_INPUT < s < _MAX_INPUT):
-            return math.nan
+            return math.nan, None
         r_lo, f_lo, r_hi, f_hi = self._box  # type: ignore[attr-defined]
         rc = r_lo if r < r_lo else r_hi if r > r_hi else r
         fc = f_lo if f < f_lo else f_hi if f > f_hi else f
@@ -284,9 +300,14 @@ class AdaptationModule:
             # kp·sc first: sc/s alone overflows to inf for a subnormal s, and 0·inf is NaN.
             kp = kp * sc / s_eff
         floor = sup.loop_gain_floor(r - f) / s_eff
+        source = None
         if kp < floor:
-            kp = floor
-        return self.kp_min if kp < self.kp_min else self.kp_max if kp > self.kp_max else kp
+            kp, source = floor, "floor"
+        if kp < self.kp_min:
+            return self.kp_min, "clip"
+        if kp > self.kp_max:
+            return self.kp_max, "clip"
+        return kp, source
 
     def kp(self, reference_N: float, force_N: float, stiffness_N_m: float) -> float:
         """Same as :meth:`predict` for scalars (the controller's ``GainPolicy`` signature)."""

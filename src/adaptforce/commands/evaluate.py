@@ -7,12 +7,20 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich import box
 from rich.table import Table
 
 from ..adaptation import AdaptationModule
 from ..config import load_scenario
 from ..errors import InputError
-from ..evaluation import CONTROLLERS, GOALS, HARDWARE_DEFAULT_CONTROLLERS, format_goal_value, load_tuned_baselines
+from ..evaluation import (
+    CONTROLLERS,
+    GOALS,
+    HARDWARE_DEFAULT_CONTROLLERS,
+    LIMIT_GOALS,
+    format_goal_value,
+    load_tuned_baselines,
+)
 from ..evaluation import goal_table as goals
 from ..pipeline.evaluate import evaluate as run_evaluation
 from ..progress import rich_progress
@@ -27,9 +35,12 @@ _EPILOG = (
     "  adaptforce evaluate --robot ur --host 192.168.1.100 --scenario my_ur.toml --module module.json "
     "--out ur_eval\n\n"
     "Controllers: fixed_pi (one PI gain pair tuned on the modeled zones), stiffness_sched (Kp = 1/(T·ŝ), "
-    "T tuned the same way), oracle_vi (value iteration on the TRUE tissue model), module_paper (the "
-    "adaptation module, paper preset), module (the adaptation module, improved controller), "
-    "ur_force_mode (UR's own forceMode; --robot ur only).\n\n"
+    "T tuned the same way), cap_only (the latency cap alone), sched_cap (stiffness scheduling under the "
+    "cap), smith (a Smith predictor on force: deadbeat step on the force predicted after the motion in "
+    "flight) — the last three with the module's latency knowledge, detector and integral band, each "
+    "tuned by the same search —, oracle_vi (value iteration on the TRUE tissue model), module_paper "
+    "(the paper's controller: raw network, eq. 2, P only), module (the adaptation module, improved "
+    "controller), ur_force_mode (UR's own forceMode; --robot ur only).\n\n"
     "On a real arm (--robot ur|franka) every press is made by the arm on the zone under the probe "
     "(--zone names it; default the scenario's first zone), back at the start pose and tared before each "
     "press; the default controller is module only, and metrics are on the MEASURED force "
@@ -77,21 +88,38 @@ def _floats(values: list[str] | None, what: str) -> list[float] | None:
 
 
 def goal_table(rows: Sequence[Any]) -> Any:
-    """The goal table (PASS/FAIL per goal and controller) as a rich Table for the terminal."""
+    """The goal table (PASS/FAIL per goal and controller) as a rich Table for the terminal.
 
+    The five goals and their verdict ``all``, then the limit goals (settle/t_lb, the share of
+    periods overridden), which are informative and outside ``all``.
+    """
+    def colour(ok: bool | None, text: str) -> str:
+        return text if ok is None else f"[{'green' if ok else 'red'}]{text}[/]"
 
-    table = Table(title="Goals on every press of this run", title_justify="left")
+    # Short headers: the table has to fit an 80-column terminal.
+    short = {"settling median": "settle\nmedian", "settling worst": "settle\nworst",
+             "overshoot worst": "oversh.\nworst", "SS RMS worst": "SS RMS\nworst", "retracts": "re-\ntracts",
+             "settle/t_lb median": "/t_lb\nmedian", "settle/t_lb worst": "/t_lb\nworst", "overridden": "over-\nridden"}
+
+    def value(g: Any, v: float | None) -> str:
+        return format_goal_value(g.name, v).removesuffix(" %")
+
+    table = Table(title="Goals on every press of this run", title_justify="left", box=box.SIMPLE_HEAD,
+                  show_edge=False, padding=(0, 1), collapse_padding=True)
     table.add_column("controller", no_wrap=True)
-    for g in GOALS:
-        table.add_column(f"{g.name.replace(' ', chr(10))}\n≤{g.limit:g} {g.unit}".rstrip(), justify="right")
-    table.add_column("all", justify="center")
+    for g in (*GOALS, None, *LIMIT_GOALS):
+        if g is None:
+            table.add_column("all", justify="center")
+        else:
+            table.add_column(f"{short.get(g.name, g.name)}\n≤{g.limit:g}{g.unit}", justify="right")
     for entry in goals(rows):
-        cells = []
-        for g in GOALS:
-            e = entry[g.name]
-            cells.append(f"[{'green' if e['pass'] else 'red'}]{format_goal_value(g.name, e['value'])}[/]")
+        cells = [colour(entry[g.name]["pass"], value(g, entry[g.name]["value"])) for g in GOALS]
         ok = entry["all_pass"]
-        table.add_row(entry["controller"], *cells, "[green]PASS[/]" if ok else "[red]FAIL[/]")
+        limits = []
+        for g in LIMIT_GOALS:
+            e = entry[g.name]
+            limits.append("n/a" if e["pass"] is None else colour(e["pass"], value(g, e["value"])))
+        table.add_row(entry["controller"], *cells, "[green]PASS[/]" if ok else "[red]FAIL[/]", *limits)
     return table
 
 
@@ -107,7 +135,8 @@ def register(app: typer.Typer) -> None:
             list[str] | None,
             typer.Option(
                 "--controllers", "-c",
-                help="Comma-separated subset of fixed_pi, stiffness_sched, oracle_vi, module_paper, module, "
+                help="Comma-separated subset of fixed_pi, stiffness_sched, cap_only, sched_cap, smith, oracle_vi, "
+                "module_paper, module, "
                 "ur_force_mode (default: all but ur_force_mode on the simulator; module on a real arm).",
                 show_default=False,
             ),
@@ -134,7 +163,7 @@ def register(app: typer.Typer) -> None:
         ] = None,
         baselines_from: Annotated[
             Path | None,
-            typer.Option("--baselines-from", help="Use the fixed_pi/stiffness_sched gains of a previous "
+            typer.Option("--baselines-from", help="Use the baselines' tuned gains of a previous "
                          "evaluation (its evaluation.json or folder) instead of tuning them.", show_default=False),
         ] = None,
         tune_on_robot: Annotated[

@@ -53,7 +53,8 @@ def register(app: typer.Typer) -> None:
         gain: Annotated[
             str | None,
             typer.Option("--gain", help="Instead of --module: fixed:KP \\[m/(N·s)], scheduled:T \\[s] (Kp = 1/(T·ŝ)), "
-                         "tabular:POLICIES.npz\\[@ZONE].", show_default=False),
+                         "smith:K (a Smith predictor on force, margin κ in (0, 2)), tabular:POLICIES.npz\\[@ZONE].",
+                         show_default=False),
         ] = None,
         reference_n: Annotated[
             float | None,

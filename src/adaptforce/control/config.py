@@ -81,8 +81,19 @@ class ControllerConfig:
     force_noise_std_N: float | None = param(
         None, doc="initial guess of the force noise for the detector (default: [sensor] noise_std_N)",
         ge=0.0, le=10.0)
+    error_prediction: bool = param(
+        False, doc="P term on the predicted error r − (f + ŝ·pending), pending = the depth in flight "
+        "(a Smith predictor on force); the cap then bounds Kp·ŝ·T by prediction_gain_limit")
+    prediction_gain_limit: float = param(
+        1.0, doc="with error_prediction: cap on the per-period loop gain Kp·ŝ_upper·T (1 = deadbeat, 2 = unstable)",
+        gt=0.0, le=2.0)
+    command_delay_steps: int | None = param(
+        None, doc="periods between a command and its effect, for the prediction (default: [robot])", ge=0, le=50)
+    tracking_time_constant_s: float | None = param(
+        None, doc="the arm's position-tracking lag, for the prediction (default: [robot])", ge=0.0, le=1.0)
     stiffening_offset_N: float = param(
-        1.0, doc="f₀ of the stiffness prediction s ∝ f + f₀ (exponential tissue)", gt=0.0, le=100.0)
+        1.0, doc="f₀ of the stiffness prediction s ∝ f + f₀ (exponential tissue: −c of the fit; "
+        "evaluate takes it from the module's fitted tissue when unset)", gt=0.0, le=100.0)
     period_s: float | None = param(None, doc="nominal control period (default: [robot] period_s)", gt=0.0, le=1.0)
 
     def __post_init__(self) -> None:
@@ -146,8 +157,12 @@ class ControllerConfig:
         travel = self.max_approach_travel_m
         if travel is None:
             travel = robot.start_height_m + safety.max_depth_m
+        n_c = self.command_delay_steps if self.command_delay_steps is not None else robot.command_delay_steps
+        tau = (self.tracking_time_constant_s if self.tracking_time_constant_s is not None
+               else robot.tracking_time_constant_s)
         return replace(self, period_s=period, loop_latency_s=latency, detector_delay_steps=delay,
-                       force_noise_std_N=noise, integral_time_s=ti, max_approach_travel_m=travel)
+                       force_noise_std_N=noise, integral_time_s=ti, max_approach_travel_m=travel,
+                       command_delay_steps=n_c, tracking_time_constant_s=tau)
 
 
 def estimate_loop_latency_s(period_s: float, command_delay_steps: int, sensor_delay_steps: int,

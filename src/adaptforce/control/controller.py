@@ -56,9 +56,10 @@ from ..config import RobotConfig, SafetyConfig
 from ..errors import InputError
 from ..robots.protocol import Observation
 from .config import INTEGRAL_TIME_PER_LATENCY, PRESETS, ControllerConfig, PresetName, estimate_loop_latency_s
-from .gains import FixedGain, GainPolicy, ModuleGain, StiffnessScheduledGain, TabularGain
+from .gains import FixedGain, GainPolicy, GainState, ModuleGain, StiffnessScheduledGain, TabularGain
 from .modes import Mode, ModeConfig, ModeMachine, Transition
 from .pid import PID, PIDGains
+from .prediction import MotionPredictor
 from .safety import SafetyMonitor
 from .stiffness import StiffnessDetector, StiffnessLimits, make_detector
 
@@ -123,8 +124,12 @@ class HybridController:
         if cfg.max_approach_travel_m is None:  # as resolved(), with these safety limits
             cfg = replace(cfg, max_approach_travel_m=RobotConfig().start_height_m + sc.max_depth_m)
         if None in (cfg.period_s, cfg.loop_latency_s, cfg.detector_delay_steps, cfg.force_noise_std_N,
-                    cfg.integral_time_s):
+                    cfg.integral_time_s, cfg.command_delay_steps, cfg.tracking_time_constant_s):
             cfg = cfg.resolved(None)
+        if getattr(gain, "predicts_error", False) and not cfg.error_prediction:
+            # A policy designed for the predicted error (such as SmithGain) is unstable on the
+            # measured one: the loop it needs is part of it.
+            cfg = replace(cfg, error_prediction=True)
         self.gain = gain
         self.config = cfg
         f_gate = cfg.f_max_N if cfg.f_max_N is not None else sc.f_max_N
@@ -153,6 +158,14 @@ class HybridController:
             min_step_m=cfg.detector_min_step_m, alpha=cfg.detector_alpha, memory_m=cfg.detector_memory_m,
             offset_N=cfg.stiffening_offset_N, noise_std_N=cfg.force_noise_std_N or 0.0)
         self._cap_gain = cfg.gain_margin / cfg.loop_latency_s if cfg.gain_margin > 0 else 0.0
+        # The delay state, for the predicted error and for policies that read it.
+        self.predictor = MotionPredictor(cfg.period_s, cfg.command_delay_steps, cfg.detector_delay_steps or 0,
+                                         cfg.tracking_time_constant_s)
+        self._predict_error = cfg.error_prediction
+        self._prediction_cap = cfg.prediction_gain_limit / cfg.period_s
+        kp_state, kp_source = getattr(gain, "kp_state", None), getattr(gain, "kp_source", None)
+        self._kp_state = kp_state if callable(kp_state) else None
+        self._kp_source = kp_source if callable(kp_source) else None
         # Hot-path copies of config values (attribute lookups on a frozen dataclass add up).
         self._f0, self._f_floor = cfg.stiffening_offset_N, cfg.f_min_N
         self._z, self._prediction = cfg.stiffness_confidence, cfg.stiffness_prediction
@@ -183,11 +196,20 @@ class HybridController:
         self.safety.reset()
         self.pid.reset()
         self.detector.reset()
+        self.predictor.reset()
         self._last_time: float | None = None
         self._last_pos = 0.0
-        #: REGULATE periods since reset, and how many of them the latency cap lowered the policy's Kp.
+        self._last_v = 0.0
+        #: REGULATE periods since reset.
         self.regulate_periods = 0
-        self.cap_bound_periods = 0
+        #: REGULATE periods in which something other than the policy set Kp: the latency cap
+        #: (``cap``), a module's no-stall floor (``floor``) or its trained-range clip (``clip``).
+        self.override_periods: dict[str, int] = {"cap": 0, "floor": 0, "clip": 0}
+
+    @property
+    def cap_bound_periods(self) -> int:
+        """REGULATE periods in which the cap lowered the policy's Kp (``override_periods["cap"]``)."""
+        return self.override_periods["cap"]
 
     @property
     def finish_timeout_s(self) -> float:
@@ -231,13 +253,16 @@ class HybridController:
         # approach press is informative: a steady, known speed); others break its chain.
         learn = fault_kind is None and f >= cfg.detector_min_force_N and modes.mode is not Mode.STOP
         s_hat = det.update(x, f, learn)
+        pending = self.predictor.observe(x)
         mode = modes.mode
         kp = math.nan
         if mode is Mode.REGULATE:
             step = dt_s if dt_s > 0.0 else cfg.period_s
-            kp = self._gain(reference_N, f, s_hat, det)
+            f_pred = f + s_hat * pending
+            kp = self._gain(reference_N, f, s_hat, det, pending, f_pred)
             self.regulate_periods += 1
-            v = self.pid.step(reference_N, f, kp, step)
+            v = self.pid.step(reference_N, f, kp, step,
+                              reference_N - f_pred if self._predict_error else None)
         elif mode is Mode.APPROACH:
             v = self._v_approach
         elif mode is Mode.RETRACT:
@@ -254,14 +279,36 @@ class HybridController:
             v = -self._v_retract if mode is Mode.RETRACT else 0.0
             fault_kind = fault_kind or cmd_fault.kind
             fault_msg = fault_msg or cmd_fault.message
+        self.predictor.command(v)
+        self._last_v = v
         return ControlOutput(v, mode, kp, s_hat, reason, fault_msg if fault_kind is not None else None)
 
     # -- internals ---------------------------------------------------------------------------
 
-    def _gain(self, r: float, f: float, s_hat: float, det: StiffnessDetector) -> float:
-        kp = self.gain.kp(r, f, s_hat)
+    def _gain(self, r: float, f: float, s_hat: float, det: StiffnessDetector, pending: float,
+              f_pred: float) -> float:
+        source = None
+        if self._kp_state is not None:
+            cfg = self.config
+            kp = self._kp_state(GainState(r, f, s_hat, det.upper(self._z), pending, f_pred, cfg.period_s,
+                                          cfg.loop_latency_s, self._last_v))
+        elif self._kp_source is not None:
+            kp, source = self._kp_source(r, f, s_hat)
+        else:
+            kp = self.gain.kp(r, f, s_hat)
         if not kp >= 0.0:
             return math.nan  # a NaN or negative gain is a broken policy: the safety layer acts
+        if source is not None:
+            self.override_periods[source] += 1
+        if self._predict_error:
+            # With the motion in flight predicted, the delay no longer bounds the gain; the
+            # per-period loop gain on the (upper-bound) stiffness does: beyond 1 the predicted
+            # error overshoots, from 2 on it diverges.
+            kmax = self._prediction_cap / det.upper(self._z)
+            if kp > kmax:
+                kp = kmax
+                self._count_cap(source)
+            return kp
         cap = self._cap_gain
         if cap > 0.0:
             f0 = self._f0
@@ -282,5 +329,12 @@ class HybridController:
             kmax = cap / s_cons
             if kp > kmax:
                 kp = kmax
-                self.cap_bound_periods += 1
+                self._count_cap(source)
         return kp
+
+    def _count_cap(self, source: str | None) -> None:
+        # One decider per period: the cap, applied last, replaces a floor or clip count.
+        counts = self.override_periods
+        if source is not None:
+            counts[source] -= 1
+        counts["cap"] += 1

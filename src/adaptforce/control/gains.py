@@ -52,6 +52,85 @@ class GainPolicy(Protocol):
     def kp(self, reference_N: float, force_N: float, stiffness_N_m: float) -> float: ...
 
 
+@dataclass(slots=True)
+class GainState:
+    """What the controller knows in one REGULATE period: the input of a state-aware gain policy.
+
+    Attributes
+    ----------
+    reference_N, force_N : float
+        Reference r and measured force f [N].
+    stiffness_N_m, stiffness_upper_N_m : float
+        The detector's estimate ŝ and its upper confidence bound [N/m].
+    pending_m : float
+        Depth still in flight [m]: made since the force reading was taken, or commanded and not
+        yet realised (:class:`~adaptforce.control.prediction.MotionPredictor`).
+    predicted_force_N : float
+        f + ŝ·pending_m: the force once the motion in flight has arrived [N].
+    period_s, latency_s : float
+        Nominal control period T and total loop latency T_d [s].
+    velocity_m_s : float
+        The previous period's velocity command [m/s].
+    """
+
+    reference_N: float
+    force_N: float
+    stiffness_N_m: float
+    stiffness_upper_N_m: float
+    pending_m: float
+    predicted_force_N: float
+    period_s: float
+    latency_s: float
+    velocity_m_s: float
+
+
+@runtime_checkable
+class StateGainPolicy(Protocol):
+    """A gain policy that reads the whole :class:`GainState` (the delay state included).
+
+    The controller calls :meth:`kp_state` instead of ``kp`` when a policy has it.
+    """
+
+    def kp_state(self, state: GainState) -> float: ...
+
+
+@dataclass(frozen=True)
+class SmithGain:
+    """An analytic Smith predictor on force: a deadbeat step on the predicted error, with a margin.
+
+    Kp = κ/(ŝ·T). Used with ``error_prediction = true`` (the P term then acts on
+    r − f_pred, f_pred = f + ŝ·pending: the force once the motion in flight has arrived), the
+    predicted error shrinks by the fraction κ per period on a tissue of stiffness ŝ — the delay
+    no longer limits the gain, the model's accuracy does. κ = 1 is deadbeat; smaller κ leaves
+    margin for an over- or under-estimated ŝ and for delay the model does not know.
+
+    Parameters
+    ----------
+    margin : float
+        κ, in (0, 2): the predicted loop is unstable from κ·s/ŝ = 2 on.
+    """
+
+    margin: float
+    #: A deadbeat gain on the measured error would oscillate behind the delay: the controller
+    #: turns ``error_prediction`` on for this policy.
+    predicts_error = True
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.margin) and 0.0 < self.margin < 2.0):
+            raise InputError(f"Smith margin must lie in (0, 2), got {self.margin!r}")
+
+    def kp(self, reference_N: float, force_N: float, stiffness_N_m: float) -> float:
+        # Without the delay state: the period is unknown here, so no gain (the controller
+        # always calls kp_state, which knows it).
+        raise InputError("SmithGain needs the controller's state: use it in a HybridController")
+
+    def kp_state(self, state: GainState) -> float:
+        return self.margin / (state.stiffness_N_m * state.period_s)
+
+    def __str__(self) -> str:
+        return f"smith:{self.margin:g}"
+
+
 @dataclass(frozen=True)
 class FixedGain:
     """A constant gain (the classic PI force controller's P part).
@@ -123,9 +202,26 @@ class ModuleGain:
         guard = getattr(module, "predict_guarded", None) if guarded else None
         self.guarded = callable(guard)
         self._predict = guard if callable(guard) else module.predict
+        source = getattr(module, "predict_guarded_source", None) if self.guarded else None
+        self._source = source if callable(source) else None
+        lo, hi = getattr(module, "kp_min", None), getattr(module, "kp_max", None)
+        self._clip = (float(lo), float(hi)) if isinstance(lo, int | float) and isinstance(hi, int | float) else None
 
     def kp(self, reference_N: float, force_N: float, stiffness_N_m: float) -> float:
         return float(self._predict(reference_N, force_N, stiffness_N_m))
+
+    def kp_source(self, reference_N: float, force_N: float, stiffness_N_m: float) -> tuple[float, str | None]:
+        """Kp [m/(N·s)] and what set it besides the network: None, ``"floor"`` or ``"clip"``.
+
+        The raw network (``guarded=False``) is clipped to its trained Kp range by ``predict``:
+        an output at either end of it counts as a clip.
+        """
+        if self._source is not None:
+            kp, source = self._source(reference_N, force_N, stiffness_N_m)
+            return float(kp), source
+        kp = float(self._predict(reference_N, force_N, stiffness_N_m))
+        clip = self._clip
+        return kp, ("clip" if clip is not None and (kp <= clip[0] or kp >= clip[1]) else None)
 
     def __str__(self) -> str:
         return "module"

@@ -97,7 +97,8 @@ class PID:
         """The proportional and integral contributions of the last step [m/s]."""
         return self._last_p, self._last_i
 
-    def step(self, reference_N: float, measurement_N: float, kp: float, dt_s: float) -> float:
+    def step(self, reference_N: float, measurement_N: float, kp: float, dt_s: float,
+             proportional_error_N: float | None = None) -> float:
         """One period: the velocity command [m/s] for error ``reference − measurement``.
 
         Parameters
@@ -108,6 +109,9 @@ class PID:
             Proportional gain for this period [m/(N·s)].
         dt_s : float
             Measured period [s] (> 0).
+        proportional_error_N : float, optional
+            The error the P term acts on [N] (default ``reference − measurement``), such as a
+            Smith predictor's predicted error. The integral and its band always use the measured one.
         """
         g = self.gains
         e = reference_N - measurement_N
@@ -125,7 +129,7 @@ class PID:
                 dmeas = (new - self._dfilt) / dt_s
                 self._dfilt = new
             d_term = -g.kd_m_per_N * dmeas
-        p_term = kp * e
+        p_term = kp * (e if proportional_error_N is None else proportional_error_N)
         lim = g.output_limit_m_s
         ilim = g.integral_limit_m_s
         if ki > 0.0 and -g.integral_band_N <= e <= g.integral_band_N:

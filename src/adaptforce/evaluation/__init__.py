@@ -15,6 +15,7 @@ Experiments
 module                 concept
 =====================  ==========================================================
 :mod:`.metrics`        the metrics of one press (pure), one ``metrics.json`` record
+:mod:`.limits`         the physical lower bound of a press's settling time (pure)
 :mod:`.summary`        the summary table, the goals, the headline comparisons
 :mod:`.press`          one press of the protocol (simulator or a connected arm)
 :mod:`.controllers`    the controllers of the experiments and how each is built
@@ -26,10 +27,14 @@ module                 concept
 
 from .._compat import moved_names
 from .baselines import (
+    ANALYTIC_RULES,
     QUICK_TUNING,
+    TUNED_BASELINES,
     TunedBaselines,
     TuningConfig,
     baseline_parameters,
+    build_baseline,
+    candidate_grid,
     load_tuned_baselines,
     tune_baselines,
     tuning_presses,
@@ -42,10 +47,12 @@ from .controllers import (
     make_controller,
 )
 from .grid import GridPlan, GridResult, GridSettings, LogPathFn, PressFn, prepare_grid, run_grid
+from .limits import press_lower_bound_s
 from .metrics import (
     METRIC_FIELDS,
     RECORD_FIELDS,
     SETTLE_ABS_N,
+    SETTLE_DWELL_S,
     SETTLE_REL,
     STEADY_WINDOW_S,
     EpisodeMetrics,
@@ -58,6 +65,7 @@ from .oracle import ORACLE_GRID, oracle_depth_m, oracle_solve_grid, solve_oracle
 from .press import PressController, Trial, return_to_start, run_press
 from .summary import (
     GOALS,
+    LIMIT_GOALS,
     SPLITS,
     Goal,
     SummaryRow,
@@ -65,24 +73,29 @@ from .summary import (
     goal_markdown,
     goal_table,
     headline,
+    headline_markdown,
     summarize,
     summary_markdown,
 )
 
 __all__ = [
+    "ANALYTIC_RULES",
     "CONTROLLERS",
     "CONTROLLER_DESCRIPTIONS",
     "GOALS",
     "HARDWARE_CONTROLLERS",
     "HARDWARE_DEFAULT_CONTROLLERS",
+    "LIMIT_GOALS",
     "METRIC_FIELDS",
     "ORACLE_GRID",
     "QUICK_TUNING",
     "RECORD_FIELDS",
     "SETTLE_ABS_N",
+    "SETTLE_DWELL_S",
     "SETTLE_REL",
     "SPLITS",
     "STEADY_WINDOW_S",
+    "TUNED_BASELINES",
     "EpisodeMetrics",
     "Goal",
     "GridPlan",
@@ -96,18 +109,22 @@ __all__ = [
     "TunedBaselines",
     "TuningConfig",
     "baseline_parameters",
+    "build_baseline",
+    "candidate_grid",
     "compute_metrics",
     "episode_metrics",
     "format_goal_value",
     "goal_markdown",
     "goal_table",
     "headline",
+    "headline_markdown",
     "load_tuned_baselines",
     "make_controller",
     "metrics_record",
     "oracle_depth_m",
     "oracle_solve_grid",
     "prepare_grid",
+    "press_lower_bound_s",
     "return_to_start",
     "run_grid",
     "run_press",

@@ -1,10 +1,14 @@
-"""The two non-learning baselines' gains: the documented search that tunes them, its outcome,
-and reading that outcome back from a previous evaluation.
+"""The non-learning baselines' gains: the documented search that tunes them, its outcome, and
+reading that outcome back from a previous evaluation.
 
-``fixed_pi`` (one PI gain pair) and ``stiffness_sched`` (Kp = 1/(T·ŝ)) are tuned once, by grid
-search on the modeled zones (:class:`TuningConfig`, :func:`tune_baselines`); the winners are a
-:class:`TunedBaselines`, recorded in ``evaluation.json`` (:func:`baseline_parameters`) and read
-back by :func:`load_tuned_baselines` (to run the baselines on a real arm without tuning there).
+Two references without the module's knowledge — ``fixed_pi`` (one PI gain pair) and
+``stiffness_sched`` (Kp = 1/(T·ŝ)) — and three analytic rules with the same latency knowledge,
+detector and integral band as the module — ``cap_only`` (the latency cap alone decides; its
+margin is tuned), ``sched_cap`` (stiffness scheduling under the same cap) and ``smith`` (a Smith
+predictor on force: deadbeat step on the predicted error, margin κ tuned). All are tuned once,
+by grid search on the modeled zones (:class:`TuningConfig`, :func:`tune_baselines`); the winners
+are a :class:`TunedBaselines`, recorded in ``evaluation.json`` (:func:`baseline_parameters`) and
+read back by :func:`load_tuned_baselines` (to run the baselines on a real arm without tuning there).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from numpy.typing import NDArray
 from ..artifacts import read_json
 from ..config import ScenarioConfig
 from ..control import ControllerConfig, FixedGain, HybridController, StiffnessScheduledGain
+from ..control.gains import SmithGain
 from ..errors import InputError
 from ..robots.protocol import Robot
 from .metrics import EpisodeMetrics
@@ -29,7 +34,7 @@ from .press import run_press
 
 @dataclass(frozen=True)
 class TuningConfig:
-    """The documented search that tunes the two non-learning baselines.
+    """The documented search that tunes the non-learning baselines.
 
     A user without adaptation tunes one gain on the zones they have: here, every modeled
     zone at the smallest and largest test reference, on tuning seeds that are not test
@@ -48,7 +53,12 @@ class TuningConfig:
     integral_times_s : tuple of float
         Candidate integral times T_i [s] (Ki = Kp/T_i; 0 = no integral term), for both baselines.
     time_constant_min_s, time_constant_max_s : float
-        Range of the log-spaced T grid [s] of the stiffness scheduling, ``time_constant_points``.
+        Range of the log-spaced T grid [s] of the stiffness scheduling (``stiffness_sched`` and
+        ``sched_cap``), ``time_constant_points``.
+    cap_margins : tuple of float
+        Candidate gain margins of ``cap_only`` (the cap Kp·s·T_d ≤ margin; the module's loop uses 0.5).
+    smith_margins : tuple of float
+        Candidate margins κ of ``smith`` (Kp = κ/(ŝ·T) on the predicted error).
     seeds : tuple of int
         Simulator seeds of the tuning presses (kept apart from the test seeds).
     overshoot_weight_s_per_N, retract_penalty_s : float
@@ -62,6 +72,8 @@ class TuningConfig:
     time_constant_min_s: float = 0.03
     time_constant_max_s: float = 0.6
     time_constant_points: int = 9
+    cap_margins: tuple[float, ...] = (0.3, 0.4, 0.5, 0.6, 0.7)
+    smith_margins: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0)
     seeds: tuple[int, ...] = (1000,)
     overshoot_weight_s_per_N: float = 1.0
     retract_penalty_s: float = 5.0
@@ -77,7 +89,71 @@ class TuningConfig:
         return settle + self.overshoot_weight_s_per_N * m.overshoot_N + self.retract_penalty_s * m.retract_count
 
 
-QUICK_TUNING = TuningConfig(kp_points=5, integral_times_s=(0.2,), time_constant_points=5)
+QUICK_TUNING = TuningConfig(kp_points=5, integral_times_s=(0.2,), time_constant_points=5, cap_margins=(0.4, 0.5, 0.6),
+                            smith_margins=(0.3, 0.5, 0.7))
+
+#: The rows whose gains come from the search, in report order. The first two run without the
+#: latency knowledge (references: no adaptation, adaptation without the delay); the other three
+#: are the analytic rules with the same knowledge, detector and integral band as the module.
+TUNED_BASELINES: tuple[str, ...] = ("fixed_pi", "stiffness_sched", "cap_only", "sched_cap", "smith")
+#: The analytic rules that know what the module knows (the headline's rivals).
+ANALYTIC_RULES: tuple[str, ...] = ("cap_only", "sched_cap", "smith")
+
+# cap_only's policy: a gain no loop can use (1 m/(N·s): 1 m/s per newton), so that the cap decides.
+_UNBOUNDED_KP_M_PER_N_S = 1.0
+
+
+def build_baseline(name: str, params: Mapping[str, float], scenario: ScenarioConfig) -> HybridController:
+    """A fresh controller of baseline ``name`` with the gains ``params``.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`TUNED_BASELINES`.
+    params : mapping
+        ``fixed_pi``: ``kp_m_per_N_s``, ``integral_time_s`` (Ki = Kp/T_i, 0 = none);
+        ``stiffness_sched``: ``time_constant_s``, ``integral_time_s``; ``cap_only``:
+        ``gain_margin``; ``sched_cap``: ``time_constant_s``; ``smith``: ``margin``.
+        The last three keep the improved loop's integral (T_i = 5·T_d within the band), detector
+        and latency model, as the module has them.
+    """
+    safety = scenario.safety
+    if name == "fixed_pi":
+        # A plain PI: no latency cap (that would make it adaptive); Ki = Kp/T_i fixed.
+        kp, ti = float(params["kp_m_per_N_s"]), float(params["integral_time_s"])
+        cfg = ControllerConfig.for_scenario(scenario, gain_margin=0.0, integral_time_s=0.0,
+                                            ki_m_per_N_s2=kp / ti if ti > 0 else 0.0)
+        return HybridController(FixedGain(kp), cfg, safety)
+    if name == "stiffness_sched":
+        cfg = ControllerConfig.for_scenario(scenario, gain_margin=0.0, integral_time_s=float(params["integral_time_s"]))
+        return HybridController(StiffnessScheduledGain(float(params["time_constant_s"])), cfg, safety)
+    if name == "cap_only":
+        cfg = ControllerConfig.for_scenario(scenario, gain_margin=float(params["gain_margin"]))
+        return HybridController(FixedGain(_UNBOUNDED_KP_M_PER_N_S), cfg, safety)
+    if name == "sched_cap":
+        cfg = ControllerConfig.for_scenario(scenario)
+        return HybridController(StiffnessScheduledGain(float(params["time_constant_s"])), cfg, safety)
+    if name == "smith":
+        cfg = ControllerConfig.for_scenario(scenario, error_prediction=True)
+        return HybridController(SmithGain(float(params["margin"])), cfg, safety)
+    raise InputError(f"unknown baseline {name!r} (choose from: {', '.join(TUNED_BASELINES)})")
+
+
+def candidate_grid(name: str, tuning: TuningConfig) -> list[dict[str, float]]:
+    """The candidate gains the search tries for baseline ``name`` (see :func:`build_baseline`)."""
+    if name == "fixed_pi":
+        return [{"kp_m_per_N_s": float(kp), "integral_time_s": float(ti)}
+                for kp in tuning.kp_grid() for ti in tuning.integral_times_s]
+    if name == "stiffness_sched":
+        return [{"time_constant_s": float(tc), "integral_time_s": float(ti)}
+                for tc in tuning.time_constant_grid() for ti in tuning.integral_times_s]
+    if name == "cap_only":
+        return [{"gain_margin": float(m)} for m in tuning.cap_margins]
+    if name == "sched_cap":
+        return [{"time_constant_s": float(tc)} for tc in tuning.time_constant_grid()]
+    if name == "smith":
+        return [{"margin": float(m)} for m in tuning.smith_margins]
+    raise InputError(f"unknown baseline {name!r} (choose from: {', '.join(TUNED_BASELINES)})")
 
 
 @dataclass(frozen=True)
@@ -90,9 +166,15 @@ class TunedBaselines:
         The fixed-gain PI's pair: Kp [m/(N·s)] and T_i [s] (Ki = Kp/T_i; 0 = no integral).
     schedule_time_constant_s, schedule_integral_time_s : float
         The stiffness scheduling's T [s] and T_i [s].
-    fixed_score_s, schedule_score_s : float
+    cap_gain_margin : float
+        ``cap_only``'s margin of the latency cap (Kp·s·T_d ≤ margin).
+    sched_cap_time_constant_s : float
+        ``sched_cap``'s T [s].
+    smith_margin : float
+        ``smith``'s κ (Kp = κ/(ŝ·T) on the predicted error).
+    fixed_score_s, schedule_score_s, cap_score_s, sched_cap_score_s, smith_score_s : float
         The winning worst-press scores J [s] (see :class:`TuningConfig`).
-    fixed_candidates, schedule_candidates : list of dict
+    fixed_candidates, schedule_candidates, cap_candidates, sched_cap_candidates, smith_candidates : tuple of dict
         Every candidate with its score, for the record.
     """
 
@@ -104,18 +186,72 @@ class TunedBaselines:
     schedule_score_s: float = math.nan
     fixed_candidates: tuple[dict[str, float], ...] = ()
     schedule_candidates: tuple[dict[str, float], ...] = ()
+    cap_gain_margin: float = math.nan
+    cap_score_s: float = math.nan
+    cap_candidates: tuple[dict[str, float], ...] = ()
+    sched_cap_time_constant_s: float = math.nan
+    sched_cap_score_s: float = math.nan
+    sched_cap_candidates: tuple[dict[str, float], ...] = ()
+    smith_margin: float = math.nan
+    smith_score_s: float = math.nan
+    smith_candidates: tuple[dict[str, float], ...] = ()
+
+    def params(self, name: str) -> dict[str, float]:
+        """The gains of baseline ``name``, as :func:`build_baseline` takes them."""
+        if name == "fixed_pi":
+            return {"kp_m_per_N_s": self.fixed_kp_m_per_N_s, "integral_time_s": self.fixed_integral_time_s}
+        if name == "stiffness_sched":
+            return {"time_constant_s": self.schedule_time_constant_s,
+                    "integral_time_s": self.schedule_integral_time_s}
+        if name == "cap_only":
+            return {"gain_margin": self.cap_gain_margin}
+        if name == "sched_cap":
+            return {"time_constant_s": self.sched_cap_time_constant_s}
+        if name == "smith":
+            return {"margin": self.smith_margin}
+        raise InputError(f"unknown baseline {name!r} (choose from: {', '.join(TUNED_BASELINES)})")
+
+    def score(self, name: str) -> float:
+        """The winning worst-press score J [s] of baseline ``name``."""
+        return {"fixed_pi": self.fixed_score_s, "stiffness_sched": self.schedule_score_s,
+                "cap_only": self.cap_score_s, "sched_cap": self.sched_cap_score_s,
+                "smith": self.smith_score_s}[name]
+
+    def candidates(self, name: str) -> tuple[dict[str, float], ...]:
+        """Every candidate the search tried for baseline ``name``, with its score."""
+        return {"fixed_pi": self.fixed_candidates, "stiffness_sched": self.schedule_candidates,
+                "cap_only": self.cap_candidates, "sched_cap": self.sched_cap_candidates,
+                "smith": self.smith_candidates}[name]
+
+    def has(self, name: str) -> bool:
+        """Whether the gains of baseline ``name`` are known (tuned or read back)."""
+        return all(math.isfinite(v) for v in self.params(name).values())
+
+
+# The TunedBaselines fields of each baseline's gains, by the params() key, and of its record.
+_FIELDS: dict[str, dict[str, str]] = {
+    "fixed_pi": {"kp_m_per_N_s": "fixed_kp_m_per_N_s", "integral_time_s": "fixed_integral_time_s",
+                 "score_s": "fixed_score_s", "candidates": "fixed_candidates"},
+    "stiffness_sched": {"time_constant_s": "schedule_time_constant_s",
+                        "integral_time_s": "schedule_integral_time_s", "score_s": "schedule_score_s",
+                        "candidates": "schedule_candidates"},
+    "cap_only": {"gain_margin": "cap_gain_margin", "score_s": "cap_score_s", "candidates": "cap_candidates"},
+    "sched_cap": {"time_constant_s": "sched_cap_time_constant_s", "score_s": "sched_cap_score_s",
+                  "candidates": "sched_cap_candidates"},
+    "smith": {"margin": "smith_margin", "score_s": "smith_score_s", "candidates": "smith_candidates"},
+}
 
 
 def load_tuned_baselines(path: str | Path) -> TunedBaselines:
     """The baseline gains of a previous evaluation: its ``evaluation.json`` (or its folder).
 
-    Use it to run ``fixed_pi``/``stiffness_sched`` on a real arm with the gains a simulator
-    evaluation tuned, instead of tuning on the arm (many presses on a person).
+    Use it to run the baselines on a real arm with the gains a simulator evaluation tuned,
+    instead of tuning on the arm (many presses on a person).
 
     Raises
     ------
     InputError
-        If the file is missing or malformed, or holds neither baseline's gains.
+        If the file is missing or malformed, or holds no baseline's gains.
     """
     p = Path(path)
     if p.is_dir():
@@ -124,41 +260,42 @@ def load_tuned_baselines(path: str | Path) -> TunedBaselines:
     ctl = data.get("controllers") if isinstance(data, dict) else None
     if not isinstance(ctl, dict):
         raise InputError(f"{p}: evaluation.json has no 'controllers' table")
-    fixed, sched = ctl.get("fixed_pi") or {}, ctl.get("stiffness_sched") or {}
-    if not fixed and not sched:
-        raise InputError(f"{p}: this evaluation ran neither fixed_pi nor stiffness_sched: no tuned gains in it")
+    if not any(ctl.get(n) for n in TUNED_BASELINES):
+        raise InputError(f"{p}: this evaluation ran none of {', '.join(TUNED_BASELINES)}: no tuned gains in it")
 
-    def num(table: Mapping[str, Any], key: str, default: float) -> float:
+    def num(name: str, table: Mapping[str, Any], key: str, default: float) -> float:
         v = table.get(key, default)
         if v is None:
             return math.nan
         if not isinstance(v, int | float) or isinstance(v, bool):
-            raise InputError(f"{p}: controllers.{key} = {v!r} is not a number")
+            raise InputError(f"{p}: controllers.{name}.{key} = {v!r} is not a number")
         return float(v)
 
-    return TunedBaselines(
-        fixed_kp_m_per_N_s=num(fixed, "kp_m_per_N_s", math.nan),
-        fixed_integral_time_s=num(fixed, "integral_time_s", 0.0),
-        fixed_score_s=num(fixed, "tuning_score_s", math.nan),
-        schedule_time_constant_s=num(sched, "time_constant_s", math.nan),
-        schedule_integral_time_s=num(sched, "integral_time_s", 0.0),
-        schedule_score_s=num(sched, "tuning_score_s", math.nan),
-    )
+    values: dict[str, float] = {}
+    for name, fields in _FIELDS.items():
+        table = ctl.get(name) or {}
+        for key, attr in fields.items():
+            if key == "candidates":
+                continue
+            src = "tuning_score_s" if key == "score_s" else key
+            default = 0.0 if key == "integral_time_s" else math.nan
+            values[attr] = num(name, table, src, default)
+    return TunedBaselines(**values)
 
 
 def baseline_parameters(names: Sequence[str], tuned: TunedBaselines) -> dict[str, dict[str, Any]]:
     """The gains of the baselines among ``names``, as ``evaluation.json`` records them under
     ``controllers`` (what :func:`load_tuned_baselines` reads back)."""
     out: dict[str, dict[str, Any]] = {}
-    if "fixed_pi" in names:
-        ti = tuned.fixed_integral_time_s
-        out["fixed_pi"] = {"kp_m_per_N_s": tuned.fixed_kp_m_per_N_s, "integral_time_s": ti,
-                           "ki_m_per_N_s2": tuned.fixed_kp_m_per_N_s / ti if ti > 0 else 0.0,
-                           "tuning_score_s": tuned.fixed_score_s}
-    if "stiffness_sched" in names:
-        out["stiffness_sched"] = {"time_constant_s": tuned.schedule_time_constant_s,
-                                  "integral_time_s": tuned.schedule_integral_time_s,
-                                  "tuning_score_s": tuned.schedule_score_s}
+    for name in TUNED_BASELINES:
+        if name not in names:
+            continue
+        entry: dict[str, Any] = dict(tuned.params(name))
+        if name == "fixed_pi":
+            ti = tuned.fixed_integral_time_s
+            entry["ki_m_per_N_s2"] = tuned.fixed_kp_m_per_N_s / ti if ti > 0 else 0.0
+        entry["tuning_score_s"] = tuned.score(name)
+        out[name] = entry
     return out
 
 
@@ -168,14 +305,14 @@ def _no_tick(message: str) -> None:
 
 def tune_baselines(scenario: ScenarioConfig, tuning: TuningConfig, which: Sequence[str], *,
                    robot: Robot | None = None, tick: Callable[[str], None] = _no_tick) -> TunedBaselines:
-    """Grid search of the two baselines on the modeled zones (see :class:`TuningConfig`).
+    """Grid search of the baselines on the modeled zones (see :class:`TuningConfig`).
 
     Parameters
     ----------
     scenario : ScenarioConfig
     tuning : TuningConfig
     which : sequence of str
-        The controllers to tune: ``fixed_pi`` and/or ``stiffness_sched`` (others are ignored).
+        The controllers to tune: any of :data:`TUNED_BASELINES` (others are ignored).
     robot : Robot, optional
         Press with this connected arm instead of a fresh simulator per press.
     tick : callable (message), optional
@@ -185,52 +322,31 @@ def tune_baselines(scenario: ScenarioConfig, tuning: TuningConfig, which: Sequen
     refs = sorted({min(scenario.test.references_N), max(scenario.test.references_N)})
     duration = scenario.test.duration_s
 
-    def score(make: Callable[[], HybridController], label: str) -> float:
+    def score(name: str, params: Mapping[str, float]) -> float:
+        label = f"{name} " + " ".join(f"{k}={v:.2g}" for k, v in params.items())
         worst = -math.inf
         for zone in zones:
             for r in refs:
                 for seed in tuning.seeds:
-                    ctl = make()
-                    _, m = run_press(scenario, zone, r, seed, ctl, robot=robot)
+                    _, m = run_press(scenario, zone, r, seed, build_baseline(name, params, scenario), robot=robot)
                     worst = max(worst, tuning.press_score(m, duration))
                     tick(f"tuning {label}")
         return worst
 
-    fixed: list[dict[str, float]] = []
-    for kp in tuning.kp_grid() if "fixed_pi" in which else ():
-        for ti in tuning.integral_times_s:
-            ki = kp / ti if ti > 0 else 0.0
-            cfg = ControllerConfig.for_scenario(scenario, gain_margin=0.0, integral_time_s=0.0, ki_m_per_N_s2=ki)
-            j = score(lambda kp=kp, cfg=cfg: HybridController(FixedGain(float(kp)), cfg, scenario.safety),
-                      f"fixed-gain PI Kp={kp:.2g} Ti={ti:g}")
-            fixed.append({"kp_m_per_N_s": float(kp), "integral_time_s": float(ti), "score_s": j})
-    sched: list[dict[str, float]] = []
-    for tc in tuning.time_constant_grid() if "stiffness_sched" in which else ():
-        for ti in tuning.integral_times_s:
-            cfg = ControllerConfig.for_scenario(scenario, gain_margin=0.0, integral_time_s=float(ti))
-            j = score(lambda tc=tc, cfg=cfg: HybridController(StiffnessScheduledGain(float(tc)), cfg,
-                                                              scenario.safety),
-                      f"stiffness scheduling T={tc:.2g} Ti={ti:g}")
-            sched.append({"time_constant_s": float(tc), "integral_time_s": float(ti), "score_s": j})
-    nan = {"kp_m_per_N_s": math.nan, "time_constant_s": math.nan, "integral_time_s": 0.0, "score_s": math.nan}
-    bf = min(fixed, key=lambda c: c["score_s"]) if fixed else nan
-    bs = min(sched, key=lambda c: c["score_s"]) if sched else nan
-    return TunedBaselines(
-        fixed_kp_m_per_N_s=bf["kp_m_per_N_s"], fixed_integral_time_s=bf["integral_time_s"],
-        fixed_score_s=bf["score_s"], schedule_time_constant_s=bs["time_constant_s"],
-        schedule_integral_time_s=bs["integral_time_s"], schedule_score_s=bs["score_s"],
-        fixed_candidates=tuple(fixed), schedule_candidates=tuple(sched),
-    )
+    values: dict[str, Any] = {}
+    for name in TUNED_BASELINES:
+        if name not in which:
+            continue
+        tried = [{**c, "score_s": score(name, c)} for c in candidate_grid(name, tuning)]
+        best = min(tried, key=lambda c: c["score_s"])  # the first of equal scores: the grid's order
+        for key, attr in _FIELDS[name].items():
+            values[attr] = tuple(tried) if key == "candidates" else best[key]
+    return TunedBaselines(**values)
 
 
 def tuning_presses(scenario: ScenarioConfig, tuning: TuningConfig, controllers: Sequence[str]) -> int:
     """How many presses :func:`tune_baselines` makes for ``controllers``."""
     zones = len(scenario.modeled_zones or scenario.zones)
     refs = len({min(scenario.test.references_N), max(scenario.test.references_N)})
-    per = zones * refs * len(tuning.seeds) * len(tuning.integral_times_s)
-    n = 0
-    if "fixed_pi" in controllers:
-        n += per * tuning.kp_points
-    if "stiffness_sched" in controllers:
-        n += per * tuning.time_constant_points
-    return n
+    per = zones * refs * len(tuning.seeds)
+    return per * sum(len(candidate_grid(n, tuning)) for n in TUNED_BASELINES if n in controllers)

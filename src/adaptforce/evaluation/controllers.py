@@ -9,31 +9,33 @@ from __future__ import annotations
 
 from ..adaptation import AdaptationModule
 from ..config import ScenarioConfig, ZoneConfig
-from ..control import (
-    ControllerConfig,
-    FixedGain,
-    HybridController,
-    ModuleGain,
-    StiffnessScheduledGain,
-    TabularGain,
-)
+from ..control import ControllerConfig, HybridController, ModuleGain, TabularGain
 from ..control.force_mode import ForceModeBaseline
 from ..errors import InputError
 from ..robots.protocol import Robot
 from ..value_iteration import PolicySet
-from .baselines import TunedBaselines
+from .baselines import TUNED_BASELINES, TunedBaselines, build_baseline
 
 #: Every controller ``evaluate`` knows, in report order.
-CONTROLLERS: tuple[str, ...] = ("fixed_pi", "stiffness_sched", "oracle_vi", "module_paper", "module")
+CONTROLLERS: tuple[str, ...] = ("fixed_pi", "stiffness_sched", "cap_only", "sched_cap", "smith", "oracle_vi",
+                                "module_paper", "module")
 
 CONTROLLER_DESCRIPTIONS: dict[str, str] = {
     "fixed_pi": "fixed-gain PI: one (Kp, Ki) pair tuned once on the modeled zones by grid search, "
                 "as a user without adaptation would",
     "stiffness_sched": "analytic stiffness scheduling Kp = 1/(T·ŝ) on the controller's own stiffness "
                        "estimate, T tuned by the same search",
+    "cap_only": "the improved loop with the policy removed: the latency cap Kp·s·T_d ≤ margin alone sets Kp "
+                "(same detector, latency model and integral band as module; margin tuned by the same search)",
+    "sched_cap": "stiffness scheduling Kp = 1/(T·ŝ) under the same latency cap, detector and integral band as "
+                 "module (T tuned by the same search)",
+    "smith": "analytic Smith predictor on force: predicts the force after the motion already commanded, "
+             "f + ŝ·pending, from the robot's delays and lag, and applies Kp = κ/(ŝ·T) on that predicted "
+             "error (same detector and integral band; κ tuned by the same search)",
     "oracle_vi": "tabular value-iteration policy solved on the TRUE tissue model of each zone "
                  "(an oracle: the upper bound of the paper's approach)",
-    "module_paper": "the adaptation module with the paper-faithful controller preset",
+    "module_paper": "the paper's controller as published: the raw network (no clamp, rescale or floor), "
+                    "eq. 2 stiffness, P only, no latency model",
     "module": "the adaptation module with the improved default controller",
     "ur_force_mode": "UR's own forceMode pressing with the reference in REGULATE (approach, retract and "
                      "safety of the hybrid controller); UR arms only",
@@ -58,7 +60,7 @@ def make_controller(name: str, zone: ZoneConfig, scenario: ScenarioConfig, *, mo
     module : AdaptationModule, optional
         The module of ``module``/``module_paper``.
     tuned : TunedBaselines
-        The gains of ``fixed_pi``/``stiffness_sched``.
+        The gains of the baselines (:data:`~adaptforce.evaluation.baselines.TUNED_BASELINES`).
     oracle : PolicySet, optional
         The policies of ``oracle_vi`` (solved on the true models).
     robot : Robot, optional
@@ -70,21 +72,15 @@ def make_controller(name: str, zone: ZoneConfig, scenario: ScenarioConfig, *, mo
         If ``name`` is no known controller.
     """
     safety = scenario.safety
-    if name == "fixed_pi":
-        # A plain PI: no latency cap (that would make it adaptive); Ki = Kp/T_i fixed.
-        ti = tuned.fixed_integral_time_s
-        ki = tuned.fixed_kp_m_per_N_s / ti if ti > 0 else 0.0
-        cfg = ControllerConfig.for_scenario(scenario, gain_margin=0.0, integral_time_s=0.0, ki_m_per_N_s2=ki)
-        return HybridController(FixedGain(tuned.fixed_kp_m_per_N_s), cfg, safety)
-    if name == "stiffness_sched":
-        cfg = ControllerConfig.for_scenario(scenario, gain_margin=0.0,
-                                            integral_time_s=tuned.schedule_integral_time_s)
-        return HybridController(StiffnessScheduledGain(tuned.schedule_time_constant_s), cfg, safety)
+    if name in TUNED_BASELINES:
+        return build_baseline(name, tuned.params(name), scenario)
     if name == "oracle_vi":
         return HybridController(TabularGain(oracle, zone.name), ControllerConfig.for_scenario(scenario), safety)
     if name == "module_paper":
+        # As published: the network's own output (predict), not the guarded serving.
         paper = ControllerConfig.preset_values("paper")
-        return HybridController(ModuleGain(module), ControllerConfig.for_scenario(scenario, **paper), safety)
+        return HybridController(ModuleGain(module, guarded=False), ControllerConfig.for_scenario(scenario, **paper),
+                                safety)
     if name == "module":
         return HybridController(ModuleGain(module), ControllerConfig.for_scenario(scenario), safety)
     if name == "ur_force_mode":

@@ -33,8 +33,9 @@ from ..progress import ProgressFn, no_progress
 from ..robots import factory
 from ..robots.protocol import Robot
 from ..value_iteration import PolicySet
-from .baselines import TunedBaselines, TuningConfig, tune_baselines, tuning_presses
+from .baselines import TUNED_BASELINES, TunedBaselines, TuningConfig, tune_baselines, tuning_presses
 from .controllers import CONTROLLERS, HARDWARE_CONTROLLERS, HARDWARE_DEFAULT_CONTROLLERS, make_controller
+from .limits import press_lower_bound_s
 from .metrics import EpisodeMetrics, metrics_record
 from .oracle import solve_oracle_policies
 from .press import Trial, run_press
@@ -44,8 +45,6 @@ LogPathFn = Callable[[str, Trial], Path | None]
 #: Called after every press with the controller name, the trial, its log and its metrics.
 PressFn = Callable[[str, Trial, EpisodeLog, EpisodeMetrics], None]
 
-#: The baselines that need tuned gains.
-_BASELINES: tuple[str, ...] = ("fixed_pi", "stiffness_sched")
 
 
 @dataclass(frozen=True)
@@ -129,7 +128,7 @@ class GridPlan:
 
     @property
     def need_tuning(self) -> bool:
-        return self.tuned is None and any(n in _BASELINES for n in self.controllers)
+        return self.tuned is None and any(n in TUNED_BASELINES for n in self.controllers)
 
     @property
     def total_presses(self) -> int:
@@ -174,6 +173,20 @@ def _resolve_scenario(scenario: ScenarioConfig | str | Path | None) -> tuple[Sce
     if scenario is None:
         return load_scenario(None), "default"
     return load_scenario(scenario), Path(scenario).name
+
+
+def with_tissue_offset(scenario: ScenarioConfig, module: AdaptationModule | None) -> ScenarioConfig:
+    """The scenario with ``[controller] stiffening_offset_N`` from the tissue the module was trained on.
+
+    The detector predicts the stiffness as β·(f + f₀); f₀ belongs to the tissue family, so it
+    comes from the fitted models (``module.json``'s ``training.tissue_offset_N``, the median −c),
+    for every row alike. A value the scenario sets itself wins; without one the default stays.
+    """
+    offset = ((getattr(module, "training", None) or {}).get("tissue_offset_N") if module is not None else None)
+    if "stiffening_offset_N" in scenario.controller or not isinstance(offset, int | float) or not offset > 0:
+        return scenario
+    offset = min(float(offset), 100.0)  # the key's documented range
+    return dataclasses.replace(scenario, controller={**scenario.controller, "stiffening_offset_N": offset})
 
 
 def _resolve_module(module: AdaptationModule | str | Path | None) -> AdaptationModule | None:
@@ -272,15 +285,22 @@ def prepare_grid(
     if uses_module and mod is None:
         raise InputError("controllers 'module' and 'module_paper' need an adaptation module (module.json)")
     mod_paper = _resolve_module(paper_module) if paper_module is not None and "module_paper" in names else mod
+    scen = with_tissue_offset(scen, mod)
     # Fail on a bad [controller] section before any work.
     ControllerConfig.for_scenario(scen)
     tuning = _tuning_apart(settings.tuning, test.seeds)
     trials = tuple(Trial(z, r, s) for z in scen.zones for r in test.references_N for s in test.seeds)
-    need_tuning = tuned is None and any(n in _BASELINES for n in names)
+    baselines = [n for n in names if n in TUNED_BASELINES]
+    if tuned is not None:
+        missing = [n for n in baselines if not tuned.has(n)]
+        if missing:
+            raise InputError(f"the given baseline gains have none for {', '.join(missing)} (an evaluation that "
+                             "did not run them): leave those controllers out, or let them be tuned")
+    need_tuning = tuned is None and bool(baselines)
     n_tune = tuning_presses(scen, tuning, names) if need_tuning else 0
     if need_tuning and hardware and not settings.tune_on_robot:
         raise InputError(
-            f"fixed_pi/stiffness_sched need tuned gains, and tuning them on the arm takes {n_tune} presses: "
+            f"{'/'.join(baselines)} need tuned gains, and tuning them on the arm takes {n_tune} presses: "
             "pass the gains of a simulator evaluation (--baselines-from DIR/evaluation.json) or allow "
             "the search on the arm (--tune-on-robot)"
         )
@@ -318,8 +338,17 @@ def _press_all(plan: GridPlan, tuned: TunedBaselines, oracle: PolicySet | None, 
                                log_path=log_path(name, tr) if log_path is not None else None,
                                metadata={"controller": name, "gain": str(getattr(ctl, "gain", ctl)),
                                          "backend": backend, "force_source": source})
+            # The physical limit needs the zone's true law: the simulator's, unknown on a real arm.
+            t_lb = None
+            if source == "true":
+                fm = tr.zone.force_model
+                v_max = min(ctl.config.max_velocity_m_s, scen.safety.max_speed_m_s, scen.robot.max_speed_m_s)
+                t_lb = press_lower_bound_s(fm.a, fm.b, fm.c, tr.reference_N, ctl.config.f_min_N, v_max)
+            # Who set Kp: a controller without a policy (ForceModeBaseline) counts nothing.
             records.append(metrics_record(name, tr.zone.name, tr.zone.modeled, tr.reference_N, tr.seed, m,
-                                          force_source=source))
+                                          force_source=source, t_lb_s=t_lb,
+                                          regulate_periods=getattr(ctl, "regulate_periods", 0),
+                                          override_periods=getattr(ctl, "override_periods", {})))
             if on_press is not None:
                 on_press(name, tr, log, m)
             settle = "never" if m.settling_time_s is None else f"{m.settling_time_s:.2f} s"

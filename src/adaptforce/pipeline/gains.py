@@ -7,7 +7,7 @@ the controller's gain policies (:mod:`adaptforce.control.gains`).
 from __future__ import annotations
 
 from ..adaptation import AdaptationModule
-from ..control.gains import FixedGain, GainPolicy, ModuleGain, StiffnessScheduledGain, TabularGain
+from ..control.gains import FixedGain, GainPolicy, ModuleGain, SmithGain, StiffnessScheduledGain, TabularGain
 from ..errors import InputError
 from ..value_iteration import load_policies
 
@@ -19,6 +19,9 @@ def gain_from_spec(spec: str, *, zone: str | None = None) -> GainPolicy:
         :class:`FixedGain` with Kp [m/(N·s)], for example ``fixed:0.002``.
     ``scheduled:T``
         :class:`StiffnessScheduledGain` with time constant T [s], for example ``scheduled:0.05``.
+    ``smith:K``
+        :class:`SmithGain` with margin κ in (0, 2), for example ``smith:0.4`` (the controller
+        then acts on the predicted error).
     ``tabular:POLICIES.npz`` or ``tabular:POLICIES.npz@ZONE``
         :class:`TabularGain` from a ``policies.npz`` for ZONE (default: ``zone``, else the first).
     ``module:MODULE.json``
@@ -27,13 +30,15 @@ def gain_from_spec(spec: str, *, zone: str | None = None) -> GainPolicy:
     kind, _, arg = spec.partition(":")
     kind = kind.strip().lower()
     if not arg:
-        raise InputError(f"--gain {spec!r}: expected KIND:VALUE (fixed:KP, scheduled:T, tabular:FILE[@ZONE], "
-                         "module:FILE)")
-    if kind in ("fixed", "scheduled"):
+        raise InputError(f"--gain {spec!r}: expected KIND:VALUE (fixed:KP, scheduled:T, smith:K, "
+                         "tabular:FILE[@ZONE], module:FILE)")
+    if kind in ("fixed", "scheduled", "smith"):
         try:
             value = float(arg)
         except ValueError:
             raise InputError(f"--gain {spec!r}: {arg!r} is not a number") from None
+        if kind == "smith":
+            return SmithGain(value)
         return FixedGain(value) if kind == "fixed" else StiffnessScheduledGain(value)
     if kind == "tabular":
         path, _, z = arg.partition("@")
@@ -46,4 +51,4 @@ def gain_from_spec(spec: str, *, zone: str | None = None) -> GainPolicy:
         return TabularGain(ps, name if name is not None else ps.zones[0])
     if kind == "module":
         return ModuleGain(AdaptationModule.load(arg))
-    raise InputError(f"--gain {spec!r}: unknown kind {kind!r} (choose fixed, scheduled, tabular or module)")
+    raise InputError(f"--gain {spec!r}: unknown kind {kind!r} (choose fixed, scheduled, smith, tabular or module)")

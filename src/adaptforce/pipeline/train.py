@@ -11,6 +11,7 @@ from ..adaptation import LozoResult, TrainConfig, TrainResult, _fit, build_datas
 from ..errors import InputError
 from ..plots import training as plots
 from ..progress import ProgressFn
+from ..tissue import stiffening_offset_N
 from ..value_iteration import PolicySet, load_policies
 
 
@@ -69,6 +70,8 @@ def train_from_file(
     if source is None:
         source = "PolicySet" if isinstance(policies, PolicySet) else Path(policies).name
     training = {**result.module.training, "source": source}
+    # The tissue the policies were solved on: the controller's detector assumes its stiffness law.
+    training["tissue_offset_N"] = stiffening_offset_N(policy_set.models)
     module = dataclasses.replace(result.module, training=training, evaluation=evaluation)
     result.module = module
     module_path = module.save(out)

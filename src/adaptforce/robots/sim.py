@@ -77,6 +77,7 @@ class SimulatedArm:
         self._h = rc.period_s / substeps
         self._lag = math.exp(-self._h / rc.tracking_time_constant_s) if rc.tracking_time_constant_s > 0 else 0.0
         self._max_step = rc.max_speed_m_s * self._h
+        self._velocity_gain = rc.velocity_gain
         fm = zone.force_model
         self._a, self._b, self._c = fm.a, fm.b, fm.c
         self._g_inf = zone.g_inf
@@ -135,7 +136,7 @@ class SimulatedArm:
 
     def wait(self) -> None:
         """Advance the world by one control period."""
-        self._p_cmd += self._v_cmd * self._T
+        self._p_cmd += self._v_cmd * self._T * self._velocity_gain
         if self._queue:
             self._queue.append(self._p_cmd)
             target = self._queue.popleft()
