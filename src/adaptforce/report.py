@@ -19,6 +19,7 @@ from typing import Any
 from .artifacts import write_text
 from .errors import InputError
 from .evaluation import SummaryRow, headline
+from .evaluation.summary import HEADLINE_MARKER
 
 REPORT_NAME = "report.md"
 
@@ -192,11 +193,13 @@ def write_report(run_dir: str | Path) -> Path:
     )
     lines += [
         force_text + " Settling: from contact (force first ≥ f_min) until the "
-        "force stays within ±max(5 % of r, 0.5 N) of the reference r for the rest of the press.",
+        "force stays within ±max(5 % of r, 0.5 N) of the reference r for the rest of the press; a press "
+        "counts as settled only if that final stretch in band lasts at least 1 s.",
         "",
     ]
 
-    lines += _glance(root)
+    headline_lines = _headline_lines(root) if (root / "goals.md").is_file() else []
+    lines += _glance(root, headline_lines)
     by_section, other = _classify(figures)
     order = list(evaluation.get("controllers", {})) if isinstance(evaluation, dict) else []
     for title in by_section:
@@ -218,7 +221,7 @@ def write_report(run_dir: str | Path) -> Path:
             lines += [explanation, ""]
             lines += _figure_block(figs, root, _fig9_notes(evaluation))
         if title.startswith("Comparison"):
-            lines += _comparison_text(root, evaluation)
+            lines += _comparison_text(root, evaluation, headline_shown=bool(headline_lines))
     if other:
         lines += ["## Other figures", "", *_figure_block(other, root)]
     lines += _artifact_list(root)
@@ -245,22 +248,36 @@ def _figure_rank(path: Path, controllers: Sequence[str]) -> tuple[int, str]:
     return (len(controllers) + (0 if "overlay" in stem else 1), stem)
 
 
-def _glance(root: Path) -> list[str]:
+def _headline_lines(root: Path) -> list[str]:
+    """The headline comparisons from ``summary.json`` (none if it is missing or unreadable)."""
+    summary = _load_json(root / "summary.json")
+    if not (isinstance(summary, dict) and isinstance(summary.get("rows"), list)):
+        return []
+    try:
+        rows = [SummaryRow(**r) for r in summary["rows"]]
+    except TypeError:
+        return []
+    return headline(rows)
+
+
+def _glance(root: Path, headline_lines: Sequence[str]) -> list[str]:
     """The answer first: the goal table and the headline comparisons."""
     goals = root / "goals.md"
-    summary = _load_json(root / "summary.json")
     if not goals.is_file():
         return []
     out = ["## Results at a glance", "",
            "The issue's goals on every press of this run (settling median ≤ 0.5 s and worst ≤ 1 s, "
-           "overshoot ≤ 1 N, steady-state RMS ≤ 0.3 N, no RETRACT):", "",
-           goals.read_text(encoding="utf-8").strip(), ""]
-    if isinstance(summary, dict) and isinstance(summary.get("rows"), list):
-        try:
-            rows = [SummaryRow(**r) for r in summary["rows"]]
-        except TypeError:
-            rows = []
-        out += [f"- {line}" for line in headline(rows)]
+           "overshoot ≤ 1 N, steady-state RMS ≤ 0.3 N, no RETRACT; **all** is over these five), then "
+           "informative limits outside **all**:", "",
+           goals.read_text(encoding="utf-8").strip(), "",
+           "**settle/t_lb** is the settling time over the physical limit t_lb, the time from contact to the "
+           "band at the arm's full speed on the zone's elastic law, so 1 is as fast as the arm allows "
+           "(n/a on a real arm, whose tissue law is unknown). **overridden** is the share of REGULATE "
+           "periods in which the latency cap, the module's gain floor or its output clip, not the gain "
+           "policy itself, set Kp.", ""]
+    if headline_lines:
+        out += ["Against the strongest rule (all zones; lower is better on every metric):", ""]
+        out += [f"- {line}" for line in headline_lines]
         out += [""]
     return out
 
@@ -273,7 +290,7 @@ def _params_text(params: dict[str, Any]) -> str:
                             for k, v in shown.items()) + ")"
 
 
-def _comparison_text(root: Path, evaluation: Any) -> list[str]:
+def _comparison_text(root: Path, evaluation: Any, *, headline_shown: bool = False) -> list[str]:
     out: list[str] = []
     if isinstance(evaluation, dict):
         desc = evaluation.get("controllers", {})
@@ -292,11 +309,15 @@ def _comparison_text(root: Path, evaluation: Any) -> list[str]:
             out += [""]
     summary_md = root / "summary.md"
     if summary_md.is_file():
+        text = summary_md.read_text(encoding="utf-8")
+        if headline_shown:  # already at the top of the report
+            text = text.split(HEADLINE_MARKER, 1)[0]
         out += [
             "Summary per controller, split into the modeled zones (seen in training) and the unseen "
-            "ones; \"never (k/n)\" means k of n presses never settled, so the worst case is unbounded.",
+            "ones; \"never (k/n)\" means k of n presses never settled, so the worst case is unbounded; "
+            "overridden and cap / floor / clip are shares of the REGULATE periods in %.",
             "",
-            summary_md.read_text(encoding="utf-8").strip(),
+            text.strip(),
             "",
         ]
     return out

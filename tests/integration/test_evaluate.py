@@ -14,12 +14,14 @@ from adaptforce.adaptation import AdaptationModule
 from adaptforce.config import load_scenario
 from adaptforce.evaluation import (
     METRIC_FIELDS,
+    RECORD_FIELDS,
     EvaluationResult,
     TunedBaselines,
     TuningConfig,
     episode_metrics,
     evaluate,
 )
+from adaptforce.evaluation.limits import press_lower_bound_s
 from adaptforce.loop import EpisodeLog
 
 # A small world: one modeled and one unseen zone of the default arm, two references, 3 s.
@@ -52,6 +54,8 @@ TYPES = {
     "controller": str, "zone": str, "modeled": bool, "reference_N": float, "seed": int,
     "contact_time_s": (float, type(None)), "settling_time_s": (float, type(None)), "overshoot_N": float,
     "steady_state_rmse_N": float, "peak_force_N": float, "retract_count": int, "settled": bool,
+    "t_lb_s": float, "settle_over_t_lb": (float, type(None)), "regulate_periods": int, "cap_periods": int,
+    "floor_periods": int, "clip_periods": int,
 }
 
 
@@ -87,8 +91,11 @@ def test_metrics_json_has_the_documented_fields_and_types(result: EvaluationResu
     keys = {(r["controller"], r["zone"], r["reference_N"], r["seed"]) for r in records}
     assert len(keys) == 16
     for rec in records:
-        # The DESIGN §4.4 fields in order, then where the force came from (the simulator: true).
-        assert tuple(rec) == (*METRIC_FIELDS, "force_source") and rec["force_source"] == "true"
+        # The DESIGN §4.4 fields in order, then where the force came from (the simulator: true), then
+        # the extensions (the physical limit, who set Kp).
+        assert tuple(rec) == RECORD_FIELDS and RECORD_FIELDS[:len(METRIC_FIELDS) + 1] == (*METRIC_FIELDS,
+                                                                                          "force_source")
+        assert rec["force_source"] == "true"
         for k, tp in TYPES.items():
             assert isinstance(rec[k], tp), (k, rec[k])
         assert rec["settled"] == (rec["settling_time_s"] is not None)
@@ -97,6 +104,26 @@ def test_metrics_json_has_the_documented_fields_and_types(result: EvaluationResu
         assert rec["overshoot_N"] >= 0.0 and rec["steady_state_rmse_N"] >= 0.0
         # The probe starts 5 mm above the surface at 10 mm/s: contact cannot come before 0.4 s.
         assert rec["contact_time_s"] is not None and rec["contact_time_s"] > 0.4
+
+
+@pytest.mark.slow
+def test_records_carry_the_physical_limit_and_who_set_kp(result: EvaluationResult) -> None:
+    for rec in result.records:
+        # Every row's speed limit on the small world is the default 50 mm/s (controller, safety and
+        # robot alike) and f_min is 0.5 N; "soft" is a = 1, b = −165, c = −1, "stiff" a = 2.5, b = −320, c = −2.5.
+        a, b, c = (1.0, -165.0, -1.0) if rec["zone"] == "soft" else (2.5, -320.0, -2.5)
+        assert rec["t_lb_s"] == pytest.approx(press_lower_bound_s(a, b, c, rec["reference_N"], 0.5, 0.05), abs=1e-9)
+        if rec["settled"]:
+            # No controller beats the physical limit (sampling: one 10 ms period of slack).
+            assert rec["settling_time_s"] >= rec["t_lb_s"] - 0.01
+            assert rec["settle_over_t_lb"] == pytest.approx(rec["settling_time_s"] / rec["t_lb_s"], rel=1e-6)
+        else:
+            assert rec["settle_over_t_lb"] is None
+        # Every controller here regulates for 2+ s at 100 Hz; overrides are some of those periods.
+        assert rec["regulate_periods"] > 100
+        assert 0 <= rec["cap_periods"] + rec["floor_periods"] + rec["clip_periods"] <= rec["regulate_periods"]
+    # fixed_pi has no latency cap (gain_margin = 0): its policy always decides.
+    assert all(r["cap_periods"] == 0 for r in result.records if r["controller"] == "fixed_pi")
 
 
 @pytest.mark.slow
@@ -141,6 +168,22 @@ def test_summary_figures_and_provenance(result: EvaluationResult) -> None:
     assert {"fig9_fixed_pi.png", "fig9_module.png", "comparison_boxplots.png"} <= names
     for p in result.figures:
         assert p.stat().st_size > 10_000  # a real PNG with axes and lines, not an empty canvas
+
+
+@pytest.mark.slow
+def test_report_shows_the_limits_and_the_headline_once(result: EvaluationResult) -> None:
+    from adaptforce.report import write_report
+
+    text = write_report(result.out_dir).read_text()
+    goal_head = next(ln for ln in text.splitlines() if ln.startswith("| controller | settling median"))
+    assert goal_head.endswith("| all | settle/t_lb median (≤ 1.2) | settle/t_lb worst (≤ 2.5) | overridden (≤ 20 %) |")
+    assert "**settle/t_lb** is the settling time over the physical limit" in text
+    assert "**overridden** is the share of REGULATE periods" in text
+    # The headline is at the top; the summary table in the comparison does not repeat it.
+    assert text.count("best on settling median: ") == 1
+    assert text.index("best on settling median: ") < text.index("## Comparison")
+    assert "best on settling median: " in (result.out_dir / "summary.md").read_text()
+    assert "| module | all |" in text
 
 
 def test_tuning_search_picks_the_best_candidate(scenario_path: Path, tmp_path: Path) -> None:

@@ -265,6 +265,9 @@ def test_evaluate_on_a_real_arm_presses_with_one_connection_on_the_measured_forc
         ("module", "stiff", False, 0), ("module", "stiff", False, 1)]
     for rec in res.records:
         assert tuple(rec) == RECORD_FIELDS and rec["force_source"] == "measured"
+        # The physical limit needs the true tissue law, which nobody knows on a real arm.
+        assert rec["t_lb_s"] is None and rec["settle_over_t_lb"] is None
+        assert rec["regulate_periods"] > 0
     # The metrics are those of the measured force of the logged press.
     log = EpisodeLog.load_csv(tmp_path / "logs" / "module" / "stiff_5N_seed1.csv")
     assert np.all(np.isnan(log.true_force_N))
@@ -280,6 +283,9 @@ def test_evaluate_on_a_real_arm_presses_with_one_connection_on_the_measured_forc
     prov = json.loads((tmp_path / "evaluation.json").read_text())
     assert prov["backend"] == "ur" and prov["metrics"]["force_source"] == "measured"
     assert "MEASURED" in (tmp_path / "summary.md").read_text()
+    # Unknown, not infinite: the settle/t_lb columns are n/a (neither PASS nor FAIL).
+    module_goals = next(ln for ln in (tmp_path / "goals.md").read_text().splitlines() if ln.startswith("| module "))
+    assert module_goals.count("n/a") == 2
     from adaptforce.report import write_report
 
     report = write_report(tmp_path).read_text()

@@ -15,8 +15,16 @@ contact_time_s
 settling_time_s
     From contact until the true force stays within ±max(0.05·r, 0.5 N) of r for the rest of
     the run, measured at the samples: the time of the first sample of the final in-band stretch
-    minus the contact time. ``None`` (and ``settled = False``) if the last sample is out of band
-    or there is no contact.
+    minus the contact time. The stretch is counted from contact (a stretch that began before
+    contact starts at the contact sample). ``None`` (and ``settled = False``) if the last sample
+    is out of band, the stretch does not dwell (below) or there is no contact.
+settled
+    The final in-band stretch *dwells*: it lasts at least ``SETTLE_DWELL_S`` = 1 s up to the end
+    of the run. The rule at the samples: ``t[-1] − t[first] ≥ SETTLE_DWELL_S − T/2``, where
+    ``t[first]`` is the stretch's first sample (as above), ``t[-1]`` the run's last sample and T
+    the median sample period; the half period only absorbs the rounding of sample times k·T
+    (at T = 10 ms the stretch spans 1.00 s, 101 samples). A press that merely ends in band (a
+    limit cycle whose last swing happens to fall inside it) is not settled.
 overshoot_N
     max(0, peak true force after contact − r); 0 without contact.
 steady_state_rmse_N
@@ -25,10 +33,24 @@ peak_force_N
     Largest true force of the episode.
 retract_count
     Number of entries into RETRACT (a run that starts in RETRACT counts one).
+
+Extensions of a record (after ``force_source``; filled by the grid, not by :func:`compute_metrics`)
+-------------------------------------------------------------------------------------------------
+t_lb_s
+    The physical limit: time from contact to the band at full speed on the zone's instantaneous
+    elastic law (:func:`adaptforce.evaluation.limits.press_lower_bound_s`); ``None`` on a real
+    arm (the true law is unknown) or if the law never reaches the band.
+settle_over_t_lb
+    ``settling_time_s / t_lb_s``; ``None`` if unsettled, or ``t_lb_s`` is ``None`` or 0.
+regulate_periods, cap_periods, floor_periods, clip_periods
+    Control periods in REGULATE, and of those the ones in which the latency cap, the module's
+    gain floor or its output clip, not the policy, set Kp (0 for a controller without them).
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
@@ -42,6 +64,8 @@ SETTLE_REL = 0.05
 SETTLE_ABS_N = 0.5
 #: Window at the end of the run for the steady-state error (DESIGN.md §4.4).
 STEADY_WINDOW_S = 1.0
+#: The final in-band stretch must last this long [s] for the press to count as settled.
+SETTLE_DWELL_S = 1.0
 
 #: The fields of one metrics.json record, in order (DESIGN.md §4.4).
 METRIC_FIELDS: tuple[str, ...] = (
@@ -61,8 +85,18 @@ METRIC_FIELDS: tuple[str, ...] = (
 
 #: The fields of a metrics.json record as written: the DESIGN.md §4.4 fields, then
 #: ``force_source`` (``"true"``: the simulator's true contact force; ``"measured"``: a real arm's
-#: sensor reading, noise included, because nobody knows the true force there).
-RECORD_FIELDS: tuple[str, ...] = (*METRIC_FIELDS, "force_source")
+#: sensor reading, noise included, because nobody knows the true force there), then the
+#: extensions: the physical limit ``t_lb_s`` and ``settle_over_t_lb``
+#: (:mod:`adaptforce.evaluation.limits`; ``None`` on a real arm) and who set Kp in REGULATE:
+#: ``regulate_periods`` and, of those, ``cap_periods`` (the latency cap), ``floor_periods``
+#: (the module's gain floor) and ``clip_periods`` (the module's output clip).
+RECORD_FIELDS: tuple[str, ...] = (
+    *METRIC_FIELDS, "force_source",
+    "t_lb_s", "settle_over_t_lb",
+    "regulate_periods", "cap_periods", "floor_periods", "clip_periods",
+)
+#: The overrides of the policy's Kp counted per press (keys of ``override_periods``).
+OVERRIDES: tuple[str, ...] = ("cap", "floor", "clip")
 
 
 def settle_band_N(reference_N: float) -> float:
@@ -153,7 +187,10 @@ def compute_metrics(
         out = np.flatnonzero(np.abs(f - r) > band)
         first_in = int(out[-1]) + 1 if out.size else 0  # start of the final in-band stretch
         settle_i = max(first_in, contact_i)
-        settling = float(t[settle_i] - t[contact_i])
+        period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+        # Dwell: ending in band is not enough (a limit cycle's last swing may fall in it).
+        if t[-1] - t[settle_i] >= SETTLE_DWELL_S - 0.5 * period:
+            settling = float(t[settle_i] - t[contact_i])
 
     overshoot = max(0.0, float(np.max(f[contact_i:])) - r) if contact_i is not None else 0.0
     window = t > t[-1] - STEADY_WINDOW_S
@@ -221,13 +258,37 @@ def _round(v: float | None) -> float | None:
     return None if v is None else round(float(v), 9)
 
 
+def settle_over_t_lb(settling_time_s: float | None, t_lb_s: float | None) -> float | None:
+    """Settling time over the physical limit t_lb (≥ 1 up to sampling); ``None`` if the press did
+    not settle or the bound is unknown, NaN or 0 (contact already in band: no ratio)."""
+    if settling_time_s is None or t_lb_s is None or not (math.isfinite(t_lb_s) and t_lb_s > 0.0):
+        return None
+    return float(settling_time_s) / float(t_lb_s)
+
+
 def metrics_record(controller: str, zone: str, modeled: bool, reference_N: float, seed: int, m: EpisodeMetrics,
-                   *, force_source: str) -> dict[str, Any]:
+                   *, force_source: str, t_lb_s: float | None = None, regulate_periods: int = 0,
+                   override_periods: Mapping[str, int] | None = None) -> dict[str, Any]:
     """One ``metrics.json`` record (the fields of :data:`RECORD_FIELDS`, in order).
 
     Times and forces are rounded to 9 decimals (1 ns, 1 nN), so that a sample time k·period
     reads as the time it is.
+
+    Parameters
+    ----------
+    t_lb_s : float, optional
+        The press's physical limit [s] (:func:`~adaptforce.evaluation.limits.press_lower_bound_s`);
+        ``None`` where the true tissue law is unknown (a real arm). A NaN (band unreachable on
+        the law) is written as ``None``.
+    regulate_periods : int
+        Control periods the controller spent in REGULATE.
+    override_periods : mapping {"cap", "floor", "clip"} → int, optional
+        Of those, the periods in which the latency cap, the module's gain floor or its output
+        clip set Kp rather than the policy (missing keys: 0).
     """
+    overrides = override_periods or {}
+    t_lb = None if t_lb_s is None or not math.isfinite(t_lb_s) else float(t_lb_s)
+    ratio = settle_over_t_lb(m.settling_time_s if m.settled else None, t_lb)
     return {
         "controller": controller, "zone": zone, "modeled": bool(modeled),
         "reference_N": reference_N, "seed": seed,
@@ -235,4 +296,7 @@ def metrics_record(controller: str, zone: str, modeled: bool, reference_N: float
         "overshoot_N": _round(m.overshoot_N), "steady_state_rmse_N": _round(m.steady_state_rmse_N),
         "peak_force_N": _round(m.peak_force_N), "retract_count": int(m.retract_count),
         "settled": bool(m.settled), "force_source": force_source,
+        "t_lb_s": _round(t_lb), "settle_over_t_lb": _round(ratio),
+        "regulate_periods": int(regulate_periods),
+        **{f"{k}_periods": int(overrides.get(k, 0)) for k in OVERRIDES},
     }

@@ -20,10 +20,17 @@ from ..config import ScenarioConfig, to_dict
 from ..evaluation.baselines import TunedBaselines, TuningConfig, baseline_parameters
 from ..evaluation.controllers import CONTROLLER_DESCRIPTIONS
 from ..evaluation.grid import GridPlan, GridResult, GridSettings, LogPathFn, prepare_grid, run_grid
-from ..evaluation.metrics import STEADY_WINDOW_S, EpisodeMetrics, settle_band_N
+from ..evaluation.metrics import SETTLE_DWELL_S, STEADY_WINDOW_S, EpisodeMetrics, settle_band_N
 from ..evaluation.oracle import oracle_solve_grid
 from ..evaluation.press import Trial
-from ..evaluation.summary import SummaryRow, goal_markdown, goal_table, summarize, summary_markdown
+from ..evaluation.summary import (
+    SummaryRow,
+    goal_markdown,
+    goal_table,
+    headline_markdown,
+    summarize,
+    summary_markdown,
+)
 from ..loop import EpisodeLog
 from ..plots import experiments as plots
 from ..progress import ProgressFn, no_progress
@@ -109,7 +116,7 @@ def _write_tables(out: Path, grid: GridResult) -> tuple[Path, list[SummaryRow]]:
                                                 "goals": goal_table(summary)})
     note = ("" if not plan.hardware else f"\nOn the {plan.settings.backend} arm: every metric is on the MEASURED "
             "force (sensor noise included); the true contact force is unknown on a real arm.\n")
-    artifacts.write_text(out / "summary.md", summary_markdown(summary) + note)
+    artifacts.write_text(out / "summary.md", summary_markdown(summary) + note + "\n" + headline_markdown(summary))
     artifacts.write_text(out / "goals.md", goal_markdown(summary))
     return metrics_path, summary
 
@@ -139,12 +146,20 @@ def _provenance(grid: GridResult, scenario_name: str) -> dict[str, Any]:
         "controllers": {n: {"description": descriptions[n], **params.get(n, {})} for n in names},
         "tuning": {**to_dict(plan.tuning), "tuning_presses": plan.tuning_presses,
                    "fixed_candidates": list(tuned.fixed_candidates),
-                   "schedule_candidates": list(tuned.schedule_candidates)},
+                   "schedule_candidates": list(tuned.schedule_candidates),
+                   "cap_only_candidates": list(tuned.cap_candidates),
+                   "sched_cap_candidates": list(tuned.sched_cap_candidates),
+                   "smith_candidates": list(tuned.smith_candidates)},
         "oracle": ({"grid": oracle_solve_grid(scen, test.references_N, settings.oracle_grid),
                     "zones": list(oracle.zones), "x_points": len(oracle.x_m),
                     "kp_points": len(oracle.kp_grid), "references_N": list(test.references_N)}
                    if "oracle_vi" in names and oracle is not None else None),
-        "metrics": {"settle_band": "max(0.05*r, 0.5 N)", "steady_window_s": STEADY_WINDOW_S,
+        "metrics": {"settle_band": "max(0.05*r, 0.5 N)", "settle_dwell_s": SETTLE_DWELL_S,
+                    "settled": "the final in-band stretch spans >= settle_dwell_s - period/2 up to the end",
+                    "steady_window_s": STEADY_WINDOW_S,
+                    "t_lb": "(x_e(r - band) - x_e(f_min)) / v_max on the zone's elastic law, "
+                            "v_max = min(controller, safety, robot speed limits); null on a real arm",
+                    "overrides": "REGULATE periods in which the latency cap, gain floor or output clip set Kp",
                     "force_source": plan.force_source,
                     "force": "true contact force of the simulator" if not hardware
                     else f"MEASURED force of the {backend} arm (its true contact force is unknown)"},

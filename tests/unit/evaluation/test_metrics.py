@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 
 from adaptforce.errors import InputError
-from adaptforce.evaluation.metrics import compute_metrics, episode_metrics, settle_band_N
+from adaptforce.evaluation.metrics import (
+    METRIC_FIELDS,
+    RECORD_FIELDS,
+    SETTLE_DWELL_S,
+    compute_metrics,
+    episode_metrics,
+    metrics_record,
+    settle_band_N,
+)
 
 
 @dataclass
@@ -147,3 +155,75 @@ def test_metrics_refuse_a_log_without_true_force() -> None:
     log = FakeLog(t, np.full(10, np.nan), ["REGULATE"] * 10)
     with pytest.raises(InputError, match="true force"):
         episode_metrics(log, 5.0, 0.5)
+
+
+# -- the dwell: a press is settled only if its final in-band stretch lasts SETTLE_DWELL_S ---------------
+
+
+def test_a_limit_cycle_ending_in_band_is_not_settled() -> None:
+    # ±2 N oscillation (four times the 0.5 N band) at 2 Hz until t = 4.5 s, then exactly r: the last
+    # 0.5 s are in band, half the 1 s dwell. The old rule ("ends in band") called this settled at 4.5 s.
+    r = 10.0
+    t = np.arange(0, 5001) * DT
+    f = np.where(t < 4.5, r + 2.0 * np.sin(2 * math.pi * 2.0 * t), r)
+    m = compute_metrics(t, f, r, 0.5)
+    assert abs(f[-1] - r) <= settle_band_N(r) and m.contact_time_s == 0.0
+    assert not m.settled and m.settling_time_s is None
+
+
+@pytest.mark.parametrize(("in_band_samples", "settled"), [(1001, True), (1000, False)])
+def test_settled_with_exactly_the_dwell(in_band_samples: int, settled: bool) -> None:
+    # 3 s at 1 kHz, out of band (r − 3 N) until the last `in_band_samples` samples, then r. 1001 samples
+    # span exactly 1.000 s (the dwell); 1000 span 0.999 s = dwell − one period, below dwell − T/2.
+    r, n = 10.0, 3001
+    t = np.arange(0, n) * DT
+    f = np.full(n, r - 3.0)
+    f[n - in_band_samples:] = r
+    m = compute_metrics(t, f, r, 0.5)
+    assert SETTLE_DWELL_S == 1.0
+    assert m.settled is settled
+    if settled:
+        # Settling time unchanged by the dwell: first in-band sample (t = 2.0 s) minus contact (t = 0).
+        assert m.settling_time_s == pytest.approx(2.0, abs=1e-12)
+    else:
+        assert m.settling_time_s is None
+
+
+def test_dwell_counts_from_contact() -> None:
+    # In band before contact does not count: r = 1 N with f_min = 0.9 N, band 0.5 N. The force sits at
+    # 0.6 N (in band, below contact) until t = 1.5 s, then at r: contact at 1.5 s leaves 0.5 s of dwell.
+    t = np.arange(0, 2001) * DT
+    f = np.where(t < 1.5, 0.6, 1.0)
+    m = compute_metrics(t, f, 1.0, 0.9)
+    assert m.contact_time_s == pytest.approx(1.5, abs=DT) and not m.settled
+
+
+# -- one metrics.json record --------------------------------------------------------------------------
+
+
+def test_record_has_the_fields_in_order_and_the_ratio() -> None:
+    t, f = first_order(10.0, 0.1, 0.3)
+    m = compute_metrics(t, f, 10.0, 0.5)
+    rec = metrics_record("module", "soft", True, 10.0, 0, m, force_source="true", t_lb_s=0.2,
+                         regulate_periods=400, override_periods={"cap": 30, "clip": 2})
+    assert tuple(rec) == RECORD_FIELDS and RECORD_FIELDS[: len(METRIC_FIELDS)] == METRIC_FIELDS
+    assert rec["t_lb_s"] == 0.2
+    assert rec["settle_over_t_lb"] == pytest.approx(rec["settling_time_s"] / 0.2, abs=1e-8)
+    assert (rec["regulate_periods"], rec["cap_periods"], rec["floor_periods"], rec["clip_periods"]) == (400, 30, 0, 2)
+
+
+@pytest.mark.parametrize("t_lb", [None, 0.0, math.nan])
+def test_record_ratio_is_null_without_a_positive_bound(t_lb: float | None) -> None:
+    t, f = first_order(10.0, 0.1, 0.3)
+    rec = metrics_record("module", "soft", True, 10.0, 0, compute_metrics(t, f, 10.0, 0.5), force_source="true",
+                         t_lb_s=t_lb)
+    assert rec["settled"] and rec["settle_over_t_lb"] is None
+    assert rec["t_lb_s"] == (0.0 if t_lb == 0.0 else None)  # NaN (unreachable) is written as null
+    assert rec["regulate_periods"] == rec["cap_periods"] == 0
+
+
+def test_record_ratio_is_null_when_unsettled() -> None:
+    t, f = first_order(10.0, 0.05, 0.1)
+    m = compute_metrics(t, f + np.where(t > 4.9, 3.0, 0.0), 10.0, 0.5)
+    rec = metrics_record("module", "soft", True, 10.0, 0, m, force_source="true", t_lb_s=0.2)
+    assert not rec["settled"] and rec["settle_over_t_lb"] is None and rec["t_lb_s"] == 0.2
