@@ -201,3 +201,14 @@ def test_load_models_keeps_exact_zeros_and_validates_counts(tmp_path: Path) -> N
         with pytest.raises(ArtifactError, match=key):
             load_models(path)
         save_models(path, [ZoneModel("z", fit.model, exact, n_trials=4)])
+
+
+def test_stiffening_offset_is_the_median_minus_c_of_stiffening_models() -> None:
+    from adaptforce.tissue import TissueModel, stiffening_offset_N
+
+    models = [TissueModel(1.0, -165.0, -1.0), TissueModel(1.5, -220.0, -1.5), TissueModel(40.0, -30.0, -40.0)]
+    assert stiffening_offset_N(models) == 1.5
+    assert stiffening_offset_N(models[:2]) == 1.25
+    # No stiffening law (b > 0), or a positive c: no offset to take, the caller keeps its default.
+    assert stiffening_offset_N([TissueModel(-1.0, 165.0, 1.0)]) is None
+    assert stiffening_offset_N([]) is None

@@ -96,3 +96,19 @@ def test_the_search_picks_the_best_scoring_candidate() -> None:
         assert len(cands) == len(candidate_grid(name, QUICK_TUNING))
         best = min(cands, key=lambda c: c["score_s"])
         assert tuned.params(name)[key] == best[key] and tuned.score(name) == best["score_s"]
+
+
+def test_every_row_gets_the_detector_offset_of_the_modules_fitted_tissue() -> None:
+    from adaptforce.control import ControllerConfig
+    from adaptforce.evaluation.grid import with_tissue_offset
+
+    class _Module:
+        training = {"tissue_offset_N": 42.0}
+
+    scen = load_scenario(None)
+    got = with_tissue_offset(scen, _Module())
+    assert ControllerConfig.for_scenario(got).stiffening_offset_N == 42.0
+    # The scenario's own value wins; no module or no offset: unchanged.
+    own = dataclasses.replace(scen, controller={"stiffening_offset_N": 3.0})
+    assert with_tissue_offset(own, _Module()) is own
+    assert with_tissue_offset(scen, None) is scen
