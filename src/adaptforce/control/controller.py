@@ -59,7 +59,7 @@ from .config import INTEGRAL_TIME_PER_LATENCY, PRESETS, ControllerConfig, Preset
 from .gains import FixedGain, GainPolicy, GainState, ModuleGain, StiffnessScheduledGain, TabularGain
 from .modes import Mode, ModeConfig, ModeMachine, Transition
 from .pid import PID, PIDGains
-from .prediction import MotionPredictor
+from .prediction import MotionPredictor, predicted_force_N
 from .safety import SafetyMonitor
 from .stiffness import StiffnessDetector, StiffnessLimits, make_detector
 
@@ -258,7 +258,9 @@ class HybridController:
         kp = math.nan
         if mode is Mode.REGULATE:
             step = dt_s if dt_s > 0.0 else cfg.period_s
-            f_pred = f + s_hat * pending
+            # On the detector's own law: on stiffening tissue the tangent line f + ŝ·pending
+            # under-predicts (and overshoots) by the curvature.
+            f_pred = predicted_force_N(f, s_hat, pending, self._f0)
             kp = self._gain(reference_N, f, s_hat, det, pending, f_pred)
             self.regulate_periods += 1
             v = self.pid.step(reference_N, f, kp, step,

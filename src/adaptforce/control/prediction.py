@@ -14,15 +14,40 @@ preset caps its gain by the latency.
 * the commanded motion not yet realised, from an internal model of the arm: the displacements
   still in the command-delay queue, plus the lag's residual (target − modelled position).
 
-The force once all of it has arrived is then about ``f + ŝ·pending_m`` (a Smith predictor on
-force). The model is linear and knows no speed limit: a command above the limit makes it
-over-predict, which errs on the side of braking early.
+The force once all of it has arrived is :func:`predicted_force_N` (a Smith predictor on force):
+the detector's stiffness law integrated over the depth in flight. The arm model is linear and
+knows no speed limit: a command above the limit makes it over-predict, which errs on the side of
+braking early.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+
+
+def predicted_force_N(force_N: float, stiffness_N_m: float, pending_m: float, offset_N: float) -> float:
+    """The force [N] once the depth in flight has arrived, on the law s = β·(f + f₀).
+
+    Integrating ds/df = β from the measured force f with the estimate ŝ = β·(f + f₀) gives
+    ``f_pred = f + (f + f₀)·(exp(ŝ·pending/(f + f₀)) − 1)``: exact on exponential tissue, and the
+    tangent line f + ŝ·pending for a large f₀ (linear tissue). The exponent is bounded at 5 (a
+    wildly wrong estimate must not overflow). A negative measured force counts as 0.
+
+    Parameters
+    ----------
+    force_N : float
+        Measured force f [N].
+    stiffness_N_m : float
+        Stiffness estimate ŝ at f [N/m].
+    pending_m : float
+        Depth in flight [m] (+ into the tissue).
+    offset_N : float
+        f₀ [N], > 0.
+    """
+    a = (force_N if force_N > 0.0 else 0.0) + offset_N
+    u = stiffness_N_m * pending_m / a
+    return force_N + a * (math.exp(u if u < 5.0 else 5.0) - 1.0)
 
 
 class MotionPredictor:

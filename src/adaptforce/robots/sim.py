@@ -136,7 +136,10 @@ class SimulatedArm:
 
     def wait(self) -> None:
         """Advance the world by one control period."""
-        self._p_cmd += self._v_cmd * self._T * self._velocity_gain
+        # A mis-scaled velocity interface still cannot drive the arm past its speed limit (else
+        # the position target would run away from the speed-limited arm).
+        lim = self.robot_config.max_speed_m_s
+        self._p_cmd += min(max(self._v_cmd * self._velocity_gain, -lim), lim) * self._T
         if self._queue:
             self._queue.append(self._p_cmd)
             target = self._queue.popleft()

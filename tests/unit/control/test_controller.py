@@ -110,3 +110,19 @@ def test_predicted_error_lets_smith_settle_near_the_speed_limit_without_overshoo
     assert m.settled and m.settling_time_s < 1.15 * t_lb
     assert m.overshoot_N < 0.5
     assert m_cap.settling_time_s > m.settling_time_s
+
+
+def test_velocity_gain_scales_the_travel_but_not_past_the_speed_limit() -> None:
+    import dataclasses
+
+    from adaptforce.robots.sim import SimulatedArm
+
+    scen = load_scenario(None)
+    for gain, v, expect in ((1.3, 0.01, 0.013), (1.3, 0.05, 0.05), (0.8, 0.02, 0.016)):
+        robot = dataclasses.replace(scen.robot, velocity_gain=gain, tracking_time_constant_s=0.0,
+                                    command_delay_steps=0, start_height_m=0.2)
+        arm = SimulatedArm(scen.zones[0], robot, scen.sensor)
+        for _ in range(10):
+            arm.command_velocity(v)
+            arm.wait()
+        assert arm.read().position_m == pytest.approx(expect * 0.1, rel=1e-9)

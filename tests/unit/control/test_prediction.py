@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from adaptforce.config import RobotConfig, SensorConfig, ZoneConfig, load_scenario
-from adaptforce.control.prediction import MotionPredictor
+from adaptforce.control.prediction import MotionPredictor, predicted_force_N
 from adaptforce.robots.sim import SimulatedArm
 
 
@@ -70,3 +70,22 @@ def test_bad_parameters_are_refused(bad: dict) -> None:
     args.update(bad)
     with pytest.raises(ValueError):
         MotionPredictor(**args)
+
+
+@pytest.mark.parametrize(("f", "pending"), [(5.0, 2e-3), (0.5, 8e-3), (15.0, -1e-3), (10.0, 0.0)])
+def test_predicted_force_is_exact_on_exponential_tissue(f: float, pending: float) -> None:
+    """f(x) = f₀·(exp(β·x) − 1): from a point at force f, a depth `pending` deeper the force is
+    (f + f₀)·exp(β·pending) − f₀. With the true ŝ = β·(f + f₀) the prediction is that closed form;
+    the tangent line under-predicts it whenever the probe is still going in."""
+    beta, f0 = 165.0, 1.0
+    s = beta * (f + f0)
+    exact = (f + f0) * math.exp(beta * pending) - f0
+    assert predicted_force_N(f, s, pending, f0) == pytest.approx(exact, rel=1e-12)
+    if pending > 0:
+        assert predicted_force_N(f, s, pending, f0) > f + s * pending
+
+
+def test_predicted_force_tends_to_the_tangent_line_for_linear_tissue() -> None:
+    # f₀ ≫ f: the law s = β·(f + f₀) is a constant stiffness.
+    assert predicted_force_N(5.0, 2000.0, 1e-3, 1e6) == pytest.approx(5.0 + 2.0, rel=1e-5)
+    assert math.isfinite(predicted_force_N(5.0, 1e9, 1.0, 1.0))  # a wild estimate stays finite
