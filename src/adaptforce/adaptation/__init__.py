@@ -30,7 +30,16 @@ module              concept
 :mod:`.module`      :class:`AdaptationModule`: NumPy / pure-Python serving, ``module.json``
 :mod:`.quality`     :func:`evaluate_fit`: per-zone R², MAE, worst point
 :mod:`.training`    JAX + optax training, leave-one-zone-out, :func:`jax_predict`
+:mod:`.learned_gain` the learned controller's loop-gain network on the delay state: serving,
+                    ``learned_gain.json`` (:class:`LearnedGainPolicy`, :class:`LearnedGain`)
+:mod:`.closed_loop` its closed-loop training: a batched JAX model of the regulate phase over
+                    randomised tissue and robots, evolution strategies (:func:`train_closed_loop`)
 ==================  ==========================================================================
+
+The learned controller (issue 10) is a second learner beside the paper's module: the module
+regresses value-iteration policies on [r, f, ŝ]; the learned gain is trained on the closed loop
+itself, on dimensionless features of the delay state, for the improved loop with the predicted
+error (see ``docs/learned.md``).
 
 Decisions (the paper is terse; these are the readings implemented here)
 -----------------------------------------------------------------------
@@ -71,9 +80,31 @@ Decisions (the paper is terse; these are the readings implemented here)
 """
 
 from .._compat import moved_names
+from .closed_loop import (
+    ClosedLoopConfig,
+    ClosedLoopResult,
+    ControllerConstants,
+    CostWeights,
+    WorldRanges,
+    Worlds,
+    evaluate_against_constant,
+    press_metrics,
+    rollout,
+    train_closed_loop,
+)
 from .config import TrainConfig, load_train_config
 from .dataset import Dataset, SkippedPolicy, build_dataset
 from .features import FEATURES, N_FEATURES
+from .learned_gain import (
+    LEARNED_FEATURES,
+    LEARNED_GAIN_KIND,
+    LEARNED_GAIN_SCHEMA_VERSION,
+    N_LEARNED_FEATURES,
+    LearnedGain,
+    LearnedGainPolicy,
+    learned_features,
+    load_learned_gain,
+)
 from .module import KP_UNIT, MODULE_KIND, MODULE_SCHEMA_VERSION, AdaptationModule, load_module
 from .quality import WorstPoint, ZoneFit, evaluate_fit
 from .support import TrainingSupport
@@ -93,25 +124,43 @@ from .training import _init_params as _init_params
 __all__ = [
     "FEATURES",
     "KP_UNIT",
+    "LEARNED_FEATURES",
+    "LEARNED_GAIN_KIND",
+    "LEARNED_GAIN_SCHEMA_VERSION",
     "MODULE_KIND",
     "MODULE_SCHEMA_VERSION",
     "N_FEATURES",
+    "N_LEARNED_FEATURES",
     "AdaptationModule",
+    "ClosedLoopConfig",
+    "ClosedLoopResult",
+    "ControllerConstants",
+    "CostWeights",
     "Dataset",
+    "LearnedGain",
+    "LearnedGainPolicy",
     "LozoResult",
     "Normalization",
     "SkippedPolicy",
     "TrainConfig",
     "TrainResult",
     "TrainingSupport",
+    "WorldRanges",
+    "Worlds",
     "WorstPoint",
     "ZoneFit",
     "build_dataset",
+    "evaluate_against_constant",
     "evaluate_fit",
     "jax_predict",
+    "learned_features",
     "leave_one_zone_out",
+    "load_learned_gain",
     "load_module",
     "load_train_config",
+    "press_metrics",
+    "rollout",
+    "train_closed_loop",
     "train_module",
 ]
 
