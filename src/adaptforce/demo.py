@@ -9,13 +9,14 @@
     DIR/policies_latency.npz (+ PNG)  latency-aware value iteration (Euler steps of T_d/gain_margin, see
                                    SolveConfig.latency_aware), for the scenario's robot
     DIR/module_latency.json (+ PNGs)  the module trained on those: the improved controller's (module row)
+    DIR/learned_gain.json (+ PNGs)  the learned controller, trained in closed loop (learned row)
     DIR/metrics.json, summary.md, goals.md, evaluation.json, logs/, figures/   the experiments
     DIR/report.md                  all of it, with explanations
 
 ``quick=True`` is a smaller version for CI and a first look: 3 indentation trials per zone, a
 coarser value-iteration grid (201 depths × 400 gains up to 0.2 m/(N·s), references every 2 N), no
-leave-one-zone-out check in training, a smaller baseline search, and two references × one seed
-in the experiments.
+leave-one-zone-out check in training, a few seconds of closed-loop learning, a smaller baseline
+search, and two references × one seed in the experiments.
 """
 
 from __future__ import annotations
@@ -28,13 +29,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .adaptation import TrainConfig
+from .adaptation import ClosedLoopConfig, TrainConfig, load_module
 from .artifacts import write_json
 from .config import ScenarioConfig, from_mapping, load_scenario
 from .evaluation import QUICK_TUNING, TuningConfig
+from .evaluation.grid import with_tissue_offset
 from .indentation import collect_indentation
 from .pipeline.evaluate import EvaluationResult, evaluate
 from .pipeline.fit import fit_and_save
+from .pipeline.learn import learn
 from .pipeline.train import train_from_file
 from .plots.policies import plot_policies
 from .progress import ProgressFn, no_progress
@@ -43,7 +46,7 @@ from .tissue import ZoneModel
 from .value_iteration import SolveConfig, solve_policies
 
 #: The steps, in order (the names shown in the progress).
-STEPS: tuple[str, ...] = ("collect", "fit", "solve", "train", "evaluate", "report")
+STEPS: tuple[str, ...] = ("collect", "fit", "solve", "train", "learn", "evaluate", "report")
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,10 @@ class DemoSettings:
         Also solve latency-aware policies for the scenario's robot and train the improved
         controller's module on them (``module`` row); the paper's module keeps the
         ``module_paper`` row. False: one module (the paper's) for both rows.
+    learn : dict
+        Overrides of the learned controller's training (:class:`~adaptforce.adaptation.ClosedLoopConfig`).
+    learn_quick : bool
+        Start from :meth:`~adaptforce.adaptation.ClosedLoopConfig.quick` (a few seconds).
     """
 
     trials: int = 10
@@ -78,6 +85,8 @@ class DemoSettings:
     quick_tuning: bool = False
     oracle_grid: dict[str, Any] | None = None
     latency_module: bool = True
+    learn: dict[str, Any] = field(default_factory=dict)
+    learn_quick: bool = False
 
 
 #: The paper's pipeline. Only change: the depth grid of the solve is widened beyond the paper's
@@ -98,6 +107,7 @@ QUICK = DemoSettings(
     quick_tuning=True,
     oracle_grid={"x_min_m": 0.0, "x_max_m": 0.02, "x_points": 201, "kp_min": 0.0, "kp_max": 0.1,
                  "kp_points": 200},
+    learn_quick=True,
 )
 
 
@@ -195,14 +205,23 @@ def run_demo(
     times["train"] = time.perf_counter() - t
 
     t = step(4)
+    base = ClosedLoopConfig.quick() if cfg.learn_quick else ClosedLoopConfig()
+    learn_cfg = dataclasses.replace(base, **cfg.learn) if cfg.learn else base
+    # The learned controller's detector is the evaluation's: f₀ from the module's fitted tissue.
+    learned = learn(with_tissue_offset(scen, load_module(module_path)), out / "learned_gain.json", learn_cfg,
+                    progress=report)
+    times["learn"] = time.perf_counter() - t
+
+    t = step(5)
     evaluation = evaluate(
         scen, module_path, out, paper_module=paper_path, references_N=cfg.references_N, seeds=cfg.seeds,
         tuning=QUICK_TUNING if cfg.quick_tuning else TuningConfig(), oracle_grid=cfg.oracle_grid,
         scenario_name=evaluation_name(scenario, scenario_name), progress=report,
+        learned=learned.result.policy,
     )
     times["evaluate"] = time.perf_counter() - t
 
-    t = step(5)
+    t = step(6)
     write_json(out / "demo.json", {
         "schema_version": 1, "quick": cfg == QUICK, "settings": dataclasses.asdict(cfg),
         "step_times_s": times, "scenario": evaluation_name(scenario, scenario_name),

@@ -10,7 +10,7 @@ import typer
 from rich import box
 from rich.table import Table
 
-from ..adaptation import AdaptationModule
+from ..adaptation import AdaptationModule, load_learned_gain
 from ..config import load_scenario
 from ..errors import InputError
 from ..evaluation import (
@@ -32,6 +32,7 @@ _EPILOG = (
     "  adaptforce evaluate --module demo_out/module.json --out eval_out            # default scenario\n\n"
     "  adaptforce evaluate --scenario my_arm.toml --module module.json --out eval_out\n\n"
     "  adaptforce evaluate --module module.json --out eval_out --controllers fixed_pi,module --seeds 0\n\n"
+    "  adaptforce evaluate --module module.json --learned learned_gain.json --out eval_out  # + the learned row\n\n"
     "  adaptforce evaluate --robot ur --host 192.168.1.100 --scenario my_ur.toml --module module.json "
     "--out ur_eval\n\n"
     "Controllers: fixed_pi (one PI gain pair tuned on the modeled zones), stiffness_sched (Kp = 1/(T·ŝ), "
@@ -40,7 +41,8 @@ _EPILOG = (
     "flight) — the last three with the module's latency knowledge, detector and integral band, each "
     "tuned by the same search —, oracle_vi (value iteration on the TRUE tissue model), module_paper "
     "(the paper's controller: raw network, eq. 2, P only), module (the adaptation module, improved "
-    "controller), ur_force_mode (UR's own forceMode; --robot ur only).\n\n"
+    "controller), learned (the learned controller of `adaptforce learn`: a closed-loop-trained gain on the "
+    "delay state), ur_force_mode (UR's own forceMode; --robot ur only).\n\n"
     "On a real arm (--robot ur|franka) every press is made by the arm on the zone under the probe "
     "(--zone names it; default the scenario's first zone), back at the start pose and tared before each "
     "press; the default controller is module only, and metrics are on the MEASURED force "
@@ -136,8 +138,8 @@ def register(app: typer.Typer) -> None:
             typer.Option(
                 "--controllers", "-c",
                 help="Comma-separated subset of fixed_pi, stiffness_sched, cap_only, sched_cap, smith, oracle_vi, "
-                "module_paper, module, "
-                "ur_force_mode (default: all but ur_force_mode on the simulator; module on a real arm).",
+                "module_paper, module, learned, ur_force_mode (default: all but ur_force_mode on the simulator, "
+                "learned only with --learned; module on a real arm).",
                 show_default=False,
             ),
         ] = None,
@@ -176,6 +178,11 @@ def register(app: typer.Typer) -> None:
                          "the demo passes the paper's module here and the latency-aware one as --module.",
                          show_default=False),
         ] = None,
+        learned: Annotated[
+            Path | None,
+            typer.Option("--learned", help="learned_gain.json from `adaptforce learn`: adds the learned row "
+                         "(the learned controller).", show_default=False),
+        ] = None,
     ) -> None:
         """Run the experiments of the paper (§III-C) and the baselines on the same trials.
 
@@ -187,7 +194,8 @@ def register(app: typer.Typer) -> None:
 
         if robot not in BACKENDS:
             raise InputError(f"--robot {robot!r}: choose from {', '.join(BACKENDS)}")
-        default = HARDWARE_DEFAULT_CONTROLLERS if robot != "sim" else CONTROLLERS
+        default = HARDWARE_DEFAULT_CONTROLLERS if robot != "sim" else tuple(
+            c for c in CONTROLLERS if c != "learned" or learned is not None)
         names = _split_list(controllers, "controllers") or list(default)
         # Load the inputs before the progress bar starts, so that a bad file is one clean line.
         scen = load_scenario(scenario)
@@ -195,12 +203,13 @@ def register(app: typer.Typer) -> None:
         use_paper = paper_module is not None and "module_paper" in names
         mod_paper = AdaptationModule.load(paper_module) if use_paper else None
         tuned = load_tuned_baselines(baselines_from) if baselines_from is not None else None
+        policy = load_learned_gain(learned) if learned is not None and "learned" in names else None
         with rich_progress("evaluate") as progress:
             result = run_evaluation(
                 scen, mod, out, scenario_name=scenario.name if scenario else "default", controllers=names,
                 seeds=_ints(seeds, "seeds"), references_N=_floats(references, "references-N"),
                 write_logs=not no_logs, backend=robot, host=host, zone=zone, tuned=tuned,
-                tune_on_robot=tune_on_robot, paper_module=mod_paper, progress=progress,
+                tune_on_robot=tune_on_robot, paper_module=mod_paper, progress=progress, learned=policy,
             )
         console.print(goal_table(result.summary))
         if robot != "sim":

@@ -53,7 +53,8 @@ def register(app: typer.Typer) -> None:
         gain: Annotated[
             str | None,
             typer.Option("--gain", help="Instead of --module: fixed:KP \\[m/(N·s)], scheduled:T \\[s] (Kp = 1/(T·ŝ)), "
-                         "smith:K (a Smith predictor on force, margin κ in (0, 2)), tabular:POLICIES.npz\\[@ZONE].",
+                         "smith:K (a Smith predictor on force, margin κ in (0, 2)), tabular:POLICIES.npz\\[@ZONE], "
+                         "learned:LEARNED_GAIN.json (the learned controller, `adaptforce learn`).",
                          show_default=False),
         ] = None,
         reference_n: Annotated[
@@ -100,11 +101,12 @@ def register(app: typer.Typer) -> None:
         scen = load_scenario(scenario)
         overrides = {"preset": controller} if controller is not None else {}
         try:  # the [controller] section is validated here, so that its errors name the file
-            ControllerConfig.for_scenario(scen, **overrides)
+            ctl_cfg = ControllerConfig.for_scenario(scen, **overrides)
         except InputError as exc:
             label = scenario.name if scenario is not None else "built-in default scenario"
             raise InputError(f"{label}: {exc}") from None
-        policy = gain_from_spec(f"module:{module}" if module is not None else str(gain), zone=zone)
+        policy = gain_from_spec(f"module:{module}" if module is not None else str(gain), zone=zone,
+                                controller=ctl_cfg)
         reference = ReferenceProfile.from_csv(profile) if profile is not None else float(reference_n)  # type: ignore[arg-type]
         # Every input error before the first line of output (and before a robot is touched).
         check_session(scen, reference, zone=zone, backend=robot, host=host, controller_overrides=overrides)

@@ -7,7 +7,7 @@ row for one press.
 
 from __future__ import annotations
 
-from ..adaptation import AdaptationModule
+from ..adaptation import AdaptationModule, LearnedGain, LearnedGainPolicy
 from ..config import ScenarioConfig, ZoneConfig
 from ..control import ControllerConfig, HybridController, ModuleGain, TabularGain
 from ..control.force_mode import ForceModeBaseline
@@ -18,7 +18,10 @@ from .baselines import TUNED_BASELINES, TunedBaselines, build_baseline
 
 #: Every controller ``evaluate`` knows, in report order.
 CONTROLLERS: tuple[str, ...] = ("fixed_pi", "stiffness_sched", "cap_only", "sched_cap", "smith", "oracle_vi",
-                                "module_paper", "module")
+                                "module_paper", "module", "learned")
+#: The rows that need a trained artifact, and which: run by default only when it is given.
+NEEDS_ARTIFACT: dict[str, str] = {"module": "module.json", "module_paper": "module.json",
+                                  "learned": "learned_gain.json"}
 
 CONTROLLER_DESCRIPTIONS: dict[str, str] = {
     "fixed_pi": "fixed-gain PI: one (Kp, Ki) pair tuned once on the modeled zones by grid search, "
@@ -37,6 +40,9 @@ CONTROLLER_DESCRIPTIONS: dict[str, str] = {
     "module_paper": "the paper's controller as published: the raw network (no clamp, rescale or floor), "
                     "eq. 2 stiffness, P only, no latency model",
     "module": "the adaptation module with the improved default controller",
+    "learned": "the learned controller: the improved loop on the predicted error (as smith), its loop gain "
+               "per period from a network on the delay state, trained in closed loop on randomised tissue and "
+               "robots (learned_gain.json)",
     "ur_force_mode": "UR's own forceMode pressing with the reference in REGULATE (approach, retract and "
                      "safety of the hybrid controller); UR arms only",
 }
@@ -52,7 +58,8 @@ HARDWARE_DEFAULT_CONTROLLERS: tuple[str, ...] = ("module",)
 
 def make_controller(name: str, zone: ZoneConfig, scenario: ScenarioConfig, *, module: AdaptationModule | None,
                     tuned: TunedBaselines, oracle: PolicySet | None,
-                    robot: Robot | None = None) -> HybridController | ForceModeBaseline:
+                    robot: Robot | None = None,
+                    learned: LearnedGainPolicy | None = None) -> HybridController | ForceModeBaseline:
     """A fresh controller of row ``name`` for one press on ``zone``.
 
     Parameters
@@ -65,6 +72,8 @@ def make_controller(name: str, zone: ZoneConfig, scenario: ScenarioConfig, *, mo
         The policies of ``oracle_vi`` (solved on the true models).
     robot : Robot, optional
         The connected arm (``ur_force_mode`` drives the UR's own force mode).
+    learned : LearnedGainPolicy, optional
+        The network of ``learned``.
 
     Raises
     ------
@@ -83,6 +92,12 @@ def make_controller(name: str, zone: ZoneConfig, scenario: ScenarioConfig, *, mo
                                 safety)
     if name == "module":
         return HybridController(ModuleGain(module), ControllerConfig.for_scenario(scenario), safety)
+    if name == "learned":
+        if learned is None:
+            raise InputError("controller 'learned' needs a learned gain (learned_gain.json from `adaptforce learn`)")
+        cfg = ControllerConfig.for_scenario(scenario, error_prediction=True)
+        vmax = min(cfg.max_velocity_m_s, safety.max_speed_m_s)
+        return HybridController(LearnedGain.for_config(learned, cfg, vmax), cfg, safety)
     if name == "ur_force_mode":
         return ForceModeBaseline(robot, ControllerConfig.for_scenario(scenario), safety)
     raise InputError(f"unknown controller {name!r} (choose from: {', '.join(CONTROLLERS)})")

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..adaptation import AdaptationModule
+from ..adaptation import AdaptationModule, LearnedGainPolicy
 from ..config import ScenarioConfig, TestConfig, load_scenario
 from ..control import ControllerConfig
 from ..errors import InputError
@@ -100,6 +100,8 @@ class GridPlan:
         The rows, in order, each once.
     module, paper_module : AdaptationModule, optional
         The modules of the ``module`` and ``module_paper`` rows.
+    learned : LearnedGainPolicy, optional
+        The network of the ``learned`` row.
     tuning : TuningConfig
         The baseline search, its seeds moved past every test seed.
     tuned : TunedBaselines, optional
@@ -120,6 +122,7 @@ class GridPlan:
     tuned: TunedBaselines | None
     trials: tuple[Trial, ...]
     tuning_presses: int
+    learned: LearnedGainPolicy | None = None
 
     @property
     def hardware(self) -> bool:
@@ -195,10 +198,16 @@ def _resolve_module(module: AdaptationModule | str | Path | None) -> AdaptationM
     return AdaptationModule.load(module)
 
 
-def _select_controllers(controllers: Sequence[str] | None, backend: str) -> tuple[str, ...]:
-    """The rows to run, each once, checked against the backend."""
+def _select_controllers(controllers: Sequence[str] | None, backend: str, *,
+                        have_learned: bool = True) -> tuple[str, ...]:
+    """The rows to run, each once, checked against the backend.
+
+    By default on the simulator every row, but ``learned`` only when its network is given (an
+    evaluation of a module alone stays what it was).
+    """
     if controllers is None:
-        controllers = HARDWARE_DEFAULT_CONTROLLERS if backend != "sim" else CONTROLLERS
+        controllers = HARDWARE_DEFAULT_CONTROLLERS if backend != "sim" else tuple(
+            c for c in CONTROLLERS if c != "learned" or have_learned)
     names = tuple(dict.fromkeys(controllers))
     known = (*CONTROLLERS, *HARDWARE_CONTROLLERS)
     unknown = [c for c in names if c not in known]
@@ -248,6 +257,7 @@ def prepare_grid(
     *,
     paper_module: AdaptationModule | str | Path | None = None,
     tuned: TunedBaselines | None = None,
+    learned: LearnedGainPolicy | str | Path | None = None,
 ) -> GridPlan:
     """Check and resolve the grid before any press (bad input fails here, before any work).
 
@@ -263,6 +273,8 @@ def prepare_grid(
         The module of the ``module_paper`` row (default: ``module``).
     tuned : TunedBaselines, optional
         Skip the search and use these baseline gains.
+    learned : LearnedGainPolicy or path of learned_gain.json, optional
+        The network of the ``learned`` row (which runs by default when this is given).
 
     Raises
     ------
@@ -277,7 +289,7 @@ def prepare_grid(
     if backend not in factory.BACKENDS:
         raise InputError(f"unknown robot backend {backend!r} (choose from: {', '.join(factory.BACKENDS)})")
     hardware = backend != "sim"
-    names = _select_controllers(settings.controllers, backend)
+    names = _select_controllers(settings.controllers, backend, have_learned=learned is not None)
     scen = _restrict_scenario(scen, settings)
     test = scen.test
     uses_module = any(n.startswith("module") for n in names)
@@ -286,6 +298,12 @@ def prepare_grid(
         raise InputError("controllers 'module' and 'module_paper' need an adaptation module (module.json)")
     mod_paper = _resolve_module(paper_module) if paper_module is not None and "module_paper" in names else mod
     scen = with_tissue_offset(scen, mod)
+    policy = None
+    if "learned" in names:
+        if learned is None:
+            raise InputError("controller 'learned' needs a learned gain: pass learned_gain.json "
+                             "(`adaptforce learn` writes one)")
+        policy = learned if isinstance(learned, LearnedGainPolicy) else LearnedGainPolicy.load(learned)
     # Fail on a bad [controller] section before any work.
     ControllerConfig.for_scenario(scen)
     tuning = _tuning_apart(settings.tuning, test.seeds)
@@ -305,7 +323,8 @@ def prepare_grid(
             "the search on the arm (--tune-on-robot)"
         )
     return GridPlan(scenario=scen, scenario_label=label, settings=settings, controllers=names, module=mod,
-                    paper_module=mod_paper, tuning=tuning, tuned=tuned, trials=trials, tuning_presses=n_tune)
+                    paper_module=mod_paper, tuning=tuning, tuned=tuned, trials=trials, tuning_presses=n_tune,
+                    learned=policy)
 
 
 # -- running: the oracle, one connection, the search, every press ----------------------
@@ -333,7 +352,8 @@ def _press_all(plan: GridPlan, tuned: TunedBaselines, oracle: PolicySet | None, 
     for name in plan.controllers:
         module = plan.paper_module if name == "module_paper" else plan.module
         for tr in plan.trials:
-            ctl = make_controller(name, tr.zone, scen, module=module, tuned=tuned, oracle=oracle, robot=robot)
+            ctl = make_controller(name, tr.zone, scen, module=module, tuned=tuned, oracle=oracle, robot=robot,
+                                  learned=plan.learned)
             log, m = run_press(scen, tr.zone, tr.reference_N, tr.seed, ctl, robot=robot,
                                log_path=log_path(name, tr) if log_path is not None else None,
                                metadata={"controller": name, "gain": str(getattr(ctl, "gain", ctl)),

@@ -298,6 +298,9 @@ def goal_markdown(rows: Sequence[SummaryRow]) -> str:
 
 #: The learned rows: the default ``module``, ``module_paper`` and any row named ``learned…``.
 LEARNED_ROWS: tuple[str, ...] = ("module", "module_paper")
+#: The learned rows the headline compares with the best analytic rule, in order: the learned
+#: controller (closed-loop-trained) and the improved loop's value-iteration module.
+HEADLINE_ROWS: tuple[str, ...] = ("learned", "module")
 #: The analytic rules the learned rows must beat (the latency cap alone, a scheduled cap, a
 #: Smith predictor), with the two tuned baselines as references. The strongest present is the
 #: comparison: adding weaker rows to this set never flatters the module.
@@ -336,16 +339,18 @@ def headline(rows: Sequence[SummaryRow]) -> list[str]:
     """Plain-language comparisons that answer the issue's question, from the summary rows.
 
     On the ``all`` split, for every metric of :data:`HEADLINE_GOALS` (lower is better; ``never``
-    is infinite, unknown values are left out): which controller is best (ties listed), and the
-    default ``module`` row against the best analytic rule present (:data:`ANALYTIC_ROWS`): its
+    is infinite, unknown values are left out): which controller is best (ties listed), and each
+    of :data:`HEADLINE_ROWS` present (the learned controller ``learned``, the improved loop's
+    ``module``) against the best analytic rule present (:data:`ANALYTIC_ROWS`): its
     value, the rule's, their ratio where both are finite and the rule's is positive, and
     whether the module is better, equal or worse. Then a count: on how many metrics a learned
-    row (:func:`is_learned`) or an analytic rule is best, and on how many ``module`` beats the
-    best analytic rule. Rows absent from the evaluation are skipped.
+    row (:func:`is_learned`) or an analytic rule is best, and on how many each compared row beats
+    the best analytic rule. Rows absent from the evaluation are skipped.
     """
     alls = {r.controller: r for r in rows if r.split == "all"}
     out: list[str] = []
-    tally: dict[str, list[str]] = {"better": [], "equal": [], "worse": []}
+    compared = [n for n in HEADLINE_ROWS if n in alls]
+    tally: dict[str, dict[str, list[str]]] = {n: {"better": [], "equal": [], "worse": []} for n in compared}
     best_learned = best_analytic = n_metrics = 0
     for g in HEADLINE_GOALS:
         values = {name: g.value(r) for name, r in alls.items()}
@@ -358,25 +363,28 @@ def headline(rows: Sequence[SummaryRow]) -> list[str]:
         best_analytic += any(n in ANALYTIC_ROWS for n in names)
         line = f"best on {g.name}: {', '.join(names)} ({_fmt_metric(g.name, lo)})"
         analytic = {k: v for k, v in values.items() if k in ANALYTIC_ROWS}
-        mine = values.get("module")
-        if mine is not None and analytic:
+        for name in compared:
+            mine = values.get(name)
+            if mine is None or not analytic:
+                continue
             rules, ref = _best(analytic)
             rule = "/".join(rules)
             verdict = "better" if mine < ref else "worse" if mine > ref else "equal"
-            tally[verdict].append(g.name)
+            tally[name][verdict].append(g.name)
             if math.isfinite(mine) and math.isfinite(ref) and ref > 0:
                 versus = f"{mine / ref:.2f}× the best analytic rule, {rule}"
             else:
                 versus = f"the best analytic rule, {rule}: {_fmt_metric(g.name, ref)}"
-            line += f"; module {_fmt_metric(g.name, mine)} ({versus}): {verdict}"
+            line += f"; {name} {_fmt_metric(g.name, mine)} ({versus}): {verdict}"
         out.append(line + ".")
     if n_metrics:
         out.append(f"a learned row is best on {best_learned} of {n_metrics} metrics, an analytic rule on "
                    f"{best_analytic} (ties count for both).")
-    if any(tally.values()):
-        out.append(f"module against the best analytic rule: better on {', '.join(tally['better']) or 'nothing'}; "
-                   f"equal on {', '.join(tally['equal']) or 'nothing'}; "
-                   f"worse on {', '.join(tally['worse']) or 'nothing'}.")
+    for name in compared:
+        t = tally[name]
+        if any(t.values()):
+            out.append(f"{name} against the best analytic rule: better on {', '.join(t['better']) or 'nothing'}; "
+                       f"equal on {', '.join(t['equal']) or 'nothing'}; worse on {', '.join(t['worse']) or 'nothing'}.")
     for entry in goal_table(rows):
         if entry["all_pass"]:
             out.append(f"{entry['controller']} meets every goal.")

@@ -15,8 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from .. import artifacts
-from ..adaptation import AdaptationModule
+from ..adaptation import AdaptationModule, LearnedGainPolicy
 from ..config import ScenarioConfig, to_dict
+from ..control import ControllerConfig
 from ..evaluation.baselines import TunedBaselines, TuningConfig, baseline_parameters
 from ..evaluation.controllers import CONTROLLER_DESCRIPTIONS
 from ..evaluation.grid import GridPlan, GridResult, GridSettings, LogPathFn, prepare_grid, run_grid
@@ -131,6 +132,12 @@ def _provenance(grid: GridResult, scenario_name: str) -> dict[str, Any]:
     for n, m_ in (("module", plan.module), ("module_paper", plan.paper_module)):
         if n in names and m_ is not None:  # which policies each module row learned from
             params.setdefault(n, {})["module_trained_on"] = (getattr(m_, "training", None) or {}).get("source")
+    if "learned" in names and plan.learned is not None:
+        t = plan.learned.training or {}
+        params.setdefault("learned", {}).update(
+            {"layer_sizes": list(plan.learned.layer_sizes), "g_max": plan.learned.g_max,
+             "presses_simulated": t.get("presses_simulated"), "train_s": t.get("train_s")})
+    detector = ControllerConfig.for_scenario(scen)
     return {
         "schema_version": 1,
         "backend": backend,
@@ -144,6 +151,8 @@ def _provenance(grid: GridResult, scenario_name: str) -> dict[str, Any]:
             "tracking_time_constant_s": scen.robot.tracking_time_constant_s, "period_s": scen.robot.period_s,
         },
         "controllers": {n: {"description": descriptions[n], **params.get(n, {})} for n in names},
+        # Every row's detector is the same; its law's offset comes from the module's fitted tissue.
+        "detector": {"kind": detector.detector, "stiffening_offset_N": detector.stiffening_offset_N},
         "tuning": {**to_dict(plan.tuning), "tuning_presses": plan.tuning_presses,
                    "fixed_candidates": list(tuned.fixed_candidates),
                    "schedule_candidates": list(tuned.schedule_candidates),
@@ -208,6 +217,7 @@ def evaluate(
     tune_on_robot: bool = False,
     paper_module: AdaptationModule | str | Path | None = None,
     progress: ProgressFn | None = None,
+    learned: LearnedGainPolicy | str | Path | None = None,
 ) -> EvaluationResult:
     """Run every controller on the same trials and write the experiment's artifacts.
 
@@ -267,6 +277,9 @@ def evaluate(
         Allow the baseline search on a real arm (it presses many times); without it,
         ``fixed_pi``/``stiffness_sched`` on a real arm need ``tuned``.
     progress : callable (done, total, message), optional
+    learned : LearnedGainPolicy or path of learned_gain.json, optional
+        The network of the ``learned`` row (`adaptforce learn`); with it, ``learned`` is among
+        the default controllers.
 
     Returns
     -------
@@ -289,7 +302,7 @@ def evaluate(
         tuning=tuning or TuningConfig(), oracle_grid=oracle_grid, backend=backend, host=host, zone=zone,
         tune_on_robot=tune_on_robot,
     )
-    plan = prepare_grid(scenario, module, settings, paper_module=paper_module, tuned=tuned)
+    plan = prepare_grid(scenario, module, settings, paper_module=paper_module, tuned=tuned, learned=learned)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     traces = _Traces(plan)

@@ -6,13 +6,14 @@ the controller's gain policies (:mod:`adaptforce.control.gains`).
 
 from __future__ import annotations
 
-from ..adaptation import AdaptationModule
+from ..adaptation import AdaptationModule, LearnedGain, load_learned_gain
+from ..control.config import ControllerConfig
 from ..control.gains import FixedGain, GainPolicy, ModuleGain, SmithGain, StiffnessScheduledGain, TabularGain
 from ..errors import InputError
 from ..value_iteration import load_policies
 
 
-def gain_from_spec(spec: str, *, zone: str | None = None) -> GainPolicy:
+def gain_from_spec(spec: str, *, zone: str | None = None, controller: ControllerConfig | None = None) -> GainPolicy:
     """A gain policy from a short text form (the CLI's ``--gain``).
 
     ``fixed:KP``
@@ -26,12 +27,16 @@ def gain_from_spec(spec: str, *, zone: str | None = None) -> GainPolicy:
         :class:`TabularGain` from a ``policies.npz`` for ZONE (default: ``zone``, else the first).
     ``module:MODULE.json``
         :class:`ModuleGain` with a trained adaptation module.
+    ``learned:LEARNED_GAIN.json``
+        The learned controller's gain (:class:`~adaptforce.adaptation.LearnedGain`, from
+        ``adaptforce learn``), for the default robot's speed limit and noise; the controller then
+        acts on the predicted error.
     """
     kind, _, arg = spec.partition(":")
     kind = kind.strip().lower()
     if not arg:
         raise InputError(f"--gain {spec!r}: expected KIND:VALUE (fixed:KP, scheduled:T, smith:K, "
-                         "tabular:FILE[@ZONE], module:FILE)")
+                         "tabular:FILE[@ZONE], module:FILE, learned:FILE)")
     if kind in ("fixed", "scheduled", "smith"):
         try:
             value = float(arg)
@@ -51,4 +56,8 @@ def gain_from_spec(spec: str, *, zone: str | None = None) -> GainPolicy:
         return TabularGain(ps, name if name is not None else ps.zones[0])
     if kind == "module":
         return ModuleGain(AdaptationModule.load(arg))
-    raise InputError(f"--gain {spec!r}: unknown kind {kind!r} (choose fixed, scheduled, smith, tabular or module)")
+    if kind == "learned":
+        cfg = controller or ControllerConfig().resolved()
+        return LearnedGain.for_config(load_learned_gain(arg), cfg)
+    raise InputError(f"--gain {spec!r}: unknown kind {kind!r} "
+                     "(choose fixed, scheduled, smith, tabular, module or learned)")

@@ -103,7 +103,8 @@ def test_every_row_gets_the_detector_offset_of_the_modules_fitted_tissue() -> No
     from adaptforce.evaluation.grid import with_tissue_offset
 
     class _Module:
-        training = {"tissue_offset_N": 42.0}
+        def __init__(self) -> None:
+            self.training = {"tissue_offset_N": 42.0}
 
     scen = load_scenario(None)
     got = with_tissue_offset(scen, _Module())

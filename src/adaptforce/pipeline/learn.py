@@ -1,0 +1,88 @@
+"""The ``adaptforce learn`` step: train the learned controller in closed loop → ``learned_gain.json``.
+
+The learned controller is the improved loop with the predicted error (a Smith predictor on
+force) whose per-period loop gain comes from a network trained on the closed loop itself, over
+a broad distribution of simulated tissue and robots
+(:func:`adaptforce.adaptation.closed_loop.train_closed_loop`). The scenario gives the
+controller's settings (its ``[controller]`` section: detector, integral band, the safety bound)
+and the control period; the worlds it trains on are drawn around them, not taken from the
+scenario's zones, so that the policy is not tuned to any one tissue.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..adaptation.closed_loop import ClosedLoopConfig, ClosedLoopResult, ControllerConstants, train_closed_loop
+from ..config import ScenarioConfig, load_scenario
+from ..control import ControllerConfig
+from ..errors import InputError
+from ..plots import learned as plots
+from ..progress import ProgressFn
+
+__all__ = ["LearnRun", "learn"]
+
+
+@dataclass
+class LearnRun:
+    """What :func:`learn` did.
+
+    Attributes
+    ----------
+    result : ClosedLoopResult
+        The policy, its training history and its check against constant gains.
+    policy_path : Path
+        ``learned_gain.json``.
+    figures : list of Path
+        ``<stem>_learning.png`` (training curve) and ``<stem>_gain.png`` (the learned loop gain).
+    """
+
+    result: ClosedLoopResult
+    policy_path: Path
+    figures: list[Path]
+
+
+def learn(scenario: ScenarioConfig | str | Path | None, out_path: str | Path,
+          config: ClosedLoopConfig | None = None, *, figures: bool = True,
+          progress: ProgressFn | None = None) -> LearnRun:
+    """Train the learned controller for a scenario's controller and robot period; write it.
+
+    Parameters
+    ----------
+    scenario : ScenarioConfig, path or None
+        Its ``[controller]`` and ``[robot] period_s`` (None: the built-in default).
+    out_path : path
+        Where to write ``learned_gain.json`` (checked before any work).
+    config : ClosedLoopConfig, optional
+        Network, optimiser and world distribution (default :class:`ClosedLoopConfig`; its
+        ``ranges.period_s`` is replaced by the scenario's control period).
+    figures : bool
+        Also draw the training curve and the learned gain beside the file.
+    progress : callable (done, total, message), optional
+
+    Raises
+    ------
+    InputError
+        On a bad output path or a controller the model does not reproduce.
+    """
+    scen = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
+    out = Path(out_path)
+    if out.is_dir():
+        raise InputError(f"{out}: --out must be a file name such as learned_gain.json, not a folder")
+    if out.parent.exists() and not out.parent.is_dir():
+        raise InputError(f"{out.parent}: not a folder, cannot write {out.name} there")
+    cfg = config or ClosedLoopConfig()
+    cfg = dataclasses.replace(cfg, ranges=dataclasses.replace(cfg.ranges, period_s=scen.robot.period_s))
+    consts = ControllerConstants.from_config(ControllerConfig.for_scenario(scen, error_prediction=True))
+    result = train_closed_loop(cfg, consts=consts, progress=progress)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    path = result.policy.save(out)
+    written: list[Path] = []
+    if figures:
+        stem = out.with_suffix("")
+        written.append(plots.plot_learning_curve(result.loss_history, Path(f"{stem}_learning.png")))
+        written.append(plots.plot_learned_gain(result.policy, Path(f"{stem}_gain.png"),
+                                               period_s=scen.robot.period_s))
+    return LearnRun(result=result, policy_path=path, figures=written)
