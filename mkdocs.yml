@@ -70,6 +70,7 @@ nav:
       - Collect and fit: collect-fit.md
       - Solve: solve.md
       - Train: train.md
+      - The learned controller: learned.md
       - Run the controller: run.md
       - Evaluate and report: evaluate.md
       - Real arms: robots.md

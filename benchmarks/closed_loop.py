@@ -1,41 +1,38 @@
-"""Closed-loop goals of issue 5, for every controller (a benchmark, not a test).
+"""Closed-loop goals of issue 10, for every controller, per world (a benchmark, not a test).
 
-All 5 zones × references {5, 10, 15, 20} N × 3 seeds, every controller on the same trials:
-fixed-gain PI (tuned on the modeled zones), analytic stiffness scheduling (tuned the same way),
-the value-iteration oracle (true tissue model), the adaptation module trained on the paper's
-value iteration with the paper preset (``module_paper``), and the module trained on
-latency-aware value iteration (Euler steps of e·T_d for this world's robot) with the improved
-controller (``module``). Two more rows, on the same trials, isolate what the learning adds:
-``cap_only`` (the improved controller with an unbounded gain: the latency cap alone decides) and
-``paper_vi_improved`` (the paper's module with the improved controller). For each module row it
-prints how often the latency cap bound (lowered the policy's Kp) over all REGULATE periods.
+All 5 zones × references {5, 10, 15, 20} N × 3 seeds, every controller of ``adaptforce evaluate``
+on the same trials: the references ``fixed_pi`` and ``stiffness_sched``; the analytic rules with
+the module's latency knowledge, detector and integral band, ``cap_only``, ``sched_cap`` and
+``smith`` (each tuned by the same search); the value-iteration oracle; the paper's controller
+(``module_paper``); the value-iteration module in the improved loop (``module``); and the
+learned controller (``learned``: the smith loop with its loop gain from a network trained in
+closed loop). ``smith`` is also the ablation of ``learned``: the same loop with the network
+replaced by the best constant gain.
 
-Per controller, the measured value and PASS/FAIL of each goal:
+Per controller the goal table: settling median ≤ 0.5 s and worst ≤ 1.0 s, overshoot ≤ 1 N, SS
+RMS ≤ 0.3 N, no retract, and beside them settle/t_lb (median ≤ 1.2, worst ≤ 2.5; t_lb the
+full-speed travel time from contact to the band) and the share of REGULATE periods in which the
+cap, a floor or a clip set Kp (≤ 20 %); then the headline: per metric the best controller, and
+the learned rows against the best analytic rule. Last, the controller step of ``learned`` and
+``module`` (wall and CPU time, p50/p99; goal p99 ≤ 50 µs).
 
-* settling within 0.5 s median and 1.0 s worst;
-* overshoot ≤ 1.0 N worst;
-* steady-state RMS error ≤ 0.3 N (worst press);
-* no RETRACT;
-
-and the module's worst-case settling on the unseen zones as a ratio to the fixed-gain PI's
-(the reference of the same run), and the controller step p99 (goal: < 50 µs).
-
-Worlds: ``default`` (the default scenario), ``delay`` (2 periods of command and 2 of sensor
-delay, 40 ms lag), ``noise`` (σ = 0.3 N), or ``--scenario FILE``. The modules are trained for
-the world's robot (collect → fit → solve → train, as ``adaptforce demo`` does) unless given.
+Worlds (``--world``, or ``--scenario FILE``): see :data:`WORLD_NOTES`. The modules are trained
+for the world's robot (collect → fit → solve → train, as ``adaptforce demo`` does) and the
+learned controller by ``adaptforce learn`` (its worlds are randomised, not the benchmark's),
+unless given.
 
 Usage::
 
-    python benchmarks/closed_loop.py                                   # default world, trains both modules
-    python benchmarks/closed_loop.py --world delay
-    python benchmarks/closed_loop.py --module demo_out/module_latency.json --paper-module demo_out/module.json
-    python benchmarks/closed_loop.py --world noise --out bench_out     # keep metrics, logs, figures
+    python benchmarks/closed_loop.py                                   # default world
+    python benchmarks/closed_loop.py --world noise
+    python benchmarks/closed_loop.py --world all                       # every world, one after another
+    python benchmarks/closed_loop.py --module demo_out/module_latency.json --paper-module demo_out/module.json \\
+        --learned demo_out/learned_gain.json
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import tempfile
 import time
@@ -56,7 +53,7 @@ def _progress(label: str) -> Callable[[int, int, str], None]:
     return report
 
 
-WORLDS = ("default", "delay", "noise", "underestimate", "breathing", "unseen")
+WORLDS = ("default", "delay", "noise", "underestimate", "breathing", "misassumed", "unseen")
 WORLD_NOTES = {
     "default": "the default scenario",
     "delay": "2 periods of command and 2 of sensor delay, 40 ms lag",
@@ -64,6 +61,8 @@ WORLD_NOTES = {
     "underestimate": "the arm travels 1.3× the commanded distance: the command path is 30 % stiffer than the "
                      "detector's ŝ (a stiffness under-estimate of 23 %)",
     "breathing": "1.5 mm of surface motion at 0.25 Hz on every zone",
+    "misassumed": "more delay than the controller is told: the arm has 2+2 periods of delay and 40 ms lag, "
+                  "the [controller] section still says 1+1 periods and 20 ms",
     "unseen": "other tissue (very soft to bony, two relaxation times, up to 45 % relaxing), 2+1 periods of "
               "delay, 30 ms lag, σ = 0.2 N with a 0.3 N bias, 1 mm breathing at 0.2 Hz",
 }
@@ -74,6 +73,7 @@ def world(name: str, scenario: Path | None = None) -> Any:
     import dataclasses
 
     from adaptforce.config import ForceModel, PronyTerm, SurfaceMotion, load_scenario
+    from adaptforce.control import ControllerConfig
 
     base = load_scenario(scenario)
     rep = dataclasses.replace
@@ -87,6 +87,12 @@ def world(name: str, scenario: Path | None = None) -> Any:
     if name == "breathing":
         return rep(base, zones=tuple(rep(z, surface_motion=SurfaceMotion(amplitude_m=0.0015, frequency_Hz=0.25))
                                      for z in base.zones))
+    if name == "misassumed":
+        told = {"command_delay_steps": base.robot.command_delay_steps, "detector_delay_steps": base.sensor.delay_steps,
+                "tracking_time_constant_s": base.robot.tracking_time_constant_s}
+        return rep(base, robot=rep(base.robot, command_delay_steps=2, tracking_time_constant_s=0.04),
+                   sensor=rep(base.sensor, delay_steps=2), controller={**base.controller, **told,
+                   "loop_latency_s": ControllerConfig.for_scenario(base).loop_latency_s})
     if name == "unseen":
         # Tissue none of the built-in zones has: from a soft belly to thin tissue on bone, with two
         # relaxation times; the modeled flags stay as in the base, so the modules train on the first three.
@@ -123,64 +129,37 @@ def train_modules(work: Path, scen: Any) -> tuple[Path, Path]:
     return q.module_path, p.module_path
 
 
-def extra_rows(scen: Any, latency_module: Path, paper_module: Path) -> tuple[list[dict], dict[str, float]]:
-    """``cap_only`` and ``paper_vi_improved`` on the evaluation's trials, and for every module row
-    with the improved controller the fraction of REGULATE periods in which the latency cap bound."""
-    from adaptforce.adaptation import AdaptationModule
-    from adaptforce.control import ControllerConfig, FixedGain, HybridController, ModuleGain
-    from adaptforce.evaluation import run_press
-
-    cfg = ControllerConfig.for_scenario(scen)
-    latency, paper = AdaptationModule.load(latency_module), AdaptationModule.load(paper_module)
-    gains = {"module": lambda: ModuleGain(latency), "paper_vi_improved": lambda: ModuleGain(paper),
-             "cap_only": lambda: FixedGain(1.0)}
-    records, binding = [], {}
-    for name, make in gains.items():
-        bound = total = 0
-        for zone in scen.zones:
-            for r in scen.test.references_N:
-                for seed in scen.test.seeds:
-                    ctl = HybridController(make(), cfg, scen.safety)
-                    _, m = run_press(scen, zone, r, seed, ctl)
-                    bound, total = bound + ctl.cap_bound_periods, total + ctl.regulate_periods
-                    if name != "module":  # the module row itself comes from evaluate()
-                        records.append({"controller": name, "zone": zone.name, "modeled": zone.modeled,
-                                        "reference_N": r, "seed": seed, **m.as_dict()})
-        binding[name] = bound / max(total, 1)
-    return records, binding
-
-
-def controller_step_p99_us() -> float | None:
-    """The control benchmark's controller-step p99 [µs], if it exposes one."""
-    try:
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
-        import controller_step  # type: ignore[import-not-found]
-    except ImportError:
-        return None
-    fn = getattr(controller_step, "step_p99_us", None)
-    return float(fn()) if callable(fn) else None
-
-
-def measure_step_us(module_path: Path, repeats: int = 20) -> dict[str, float]:
+def measure_step_us(module_path: Path, repeats: int = 20, *, kind: str = "module") -> dict[str, float]:
     """Per-period cost of HybridController.step (detector + module + PID + modes + safety) [µs].
 
-    Records the observations of one press (forearm_volar, 15 N, improved controller), then
-    replays them ``repeats`` times through a fresh controller, timing every step: wall clock
-    and thread CPU time (on a shared machine the wall p99 also measures the scheduler).
+    Records the observations of one press (forearm_volar, 15 N), then replays them ``repeats``
+    times through a fresh controller, timing every step: wall clock and thread CPU time (on a
+    shared machine the wall p99 also measures the scheduler). ``kind``: ``module`` (module.json,
+    improved loop) or ``learned`` (learned_gain.json, the learned controller).
     """
     import numpy as np
 
-    from adaptforce.adaptation import AdaptationModule
+    from adaptforce.adaptation import AdaptationModule, LearnedGain, load_learned_gain
     from adaptforce.config import load_scenario
     from adaptforce.control import ControllerConfig, HybridController, ModuleGain
     from adaptforce.robots.factory import make_robot
 
     scen = load_scenario(None)
-    module = AdaptationModule.load(module_path)
-    cfg = ControllerConfig.for_scenario(scen)
+    if kind == "learned":
+        cfg = ControllerConfig.for_scenario(scen, error_prediction=True)
+        policy = load_learned_gain(module_path)
+
+        def gain() -> Any:
+            return LearnedGain.for_config(policy, cfg)
+    else:
+        cfg = ControllerConfig.for_scenario(scen)
+        module = AdaptationModule.load(module_path)
+
+        def gain() -> Any:
+            return ModuleGain(module)
     robot = make_robot(scen, "forearm_volar", seed=0)
     robot.zero_force()
-    ctl = HybridController(ModuleGain(module), cfg, scen.safety)
+    ctl = HybridController(gain(), cfg, scen.safety)
     obs_log = []
     for _ in range(int(scen.test.duration_s / scen.robot.period_s)):
         obs = robot.read()
@@ -190,7 +169,7 @@ def measure_step_us(module_path: Path, repeats: int = 20) -> dict[str, float]:
     wall, cpu = [], []
     dt = scen.robot.period_s
     for _ in range(repeats):
-        ctl = HybridController(ModuleGain(module), cfg, scen.safety)
+        ctl = HybridController(gain(), cfg, scen.safety)
         for obs in obs_log:
             t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
             ctl.step(obs, 15.0, dt)
@@ -202,78 +181,62 @@ def measure_step_us(module_path: Path, repeats: int = 20) -> dict[str, float]:
             "cpu_p50": float(np.percentile(c, 50)), "cpu_p99": float(np.percentile(c, 99)), "n": float(w.size)}
 
 
+def run_world(name: str, args: argparse.Namespace, work: Path) -> None:
+    """Train what is missing, evaluate every controller, print the tables of one world."""
+    from adaptforce.control import ControllerConfig
+    from adaptforce.evaluation import evaluate, goal_markdown, headline
+    from adaptforce.pipeline.learn import learn
+
+    scen = world(name, args.scenario)
+    t0 = time.perf_counter()
+    latency, paper = args.module, args.paper_module
+    if latency is None or paper is None:
+        latency, paper = train_modules(work / "pipeline", scen)
+    learned = args.learned
+    if learned is None:
+        learned = learn(scen, work / "pipeline" / "learned_gain.json", figures=False,
+                        progress=_progress("learn")).policy_path
+    t_train = time.perf_counter() - t0
+    t_d = ControllerConfig.for_scenario(scen).loop_latency_s
+    print(f"\n## world {name!r}: {WORLD_NOTES.get(name, 'from ' + str(args.scenario))}")
+    print(f"{len(scen.zones)} zones × references {list(scen.test.references_N)} N × seeds {list(scen.test.seeds)}; "
+          f"σ = {scen.sensor.noise_std_N} N, {scen.robot.command_delay_steps} + {scen.sensor.delay_steps} periods "
+          f"of command + sensor delay, {scen.robot.tracking_time_constant_s * 1e3:g} ms lag "
+          f"(the controller's T_d = {t_d * 1e3:.1f} ms)\n")
+    result = evaluate(scen, latency, work / name, paper_module=paper, learned=learned,
+                      progress=_progress("evaluate"), write_logs=args.out is not None)
+    print(goal_markdown(result.summary))
+    for line in headline(result.summary):
+        print(f"- {line}")
+    print(f"\nwall time: modules {t_train:.1f} s, evaluation {result.wall_time_s:.1f} s "
+          f"({len(result.records)} presses)", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--world", choices=WORLDS, default="default", help="built-in world (default: default)")
+    parser.add_argument("--world", choices=(*WORLDS, "all"), default="default",
+                        help="built-in world, or all of them (default: default)")
     parser.add_argument("--scenario", type=Path, help="start from this scenario file instead of the default")
     parser.add_argument("--module", type=Path, help="latency-aware module.json (default: train one for the world)")
     parser.add_argument("--paper-module", type=Path, help="paper module.json (default: train one for the world)")
-    parser.add_argument("--out", type=Path, help="keep the evaluation here (default: a temporary folder)")
+    parser.add_argument("--learned", type=Path, help="learned_gain.json (default: adaptforce learn)")
+    parser.add_argument("--out", type=Path, help="keep the evaluations here (default: a temporary folder)")
     args = parser.parse_args(argv)
 
-    from adaptforce.control import ControllerConfig
-    from adaptforce.evaluation import GOALS, evaluate, goal_markdown, headline, summarize, summary_markdown
-
-    scen = world(args.world, args.scenario)
+    names = WORLDS if args.world == "all" else (args.world,)
     with tempfile.TemporaryDirectory() as tmp:
         work = args.out or Path(tmp)
-        t0 = time.perf_counter()
-        if args.module is None or args.paper_module is None:
-            latency, paper = train_modules(work / "pipeline", scen)
-        latency = args.module or latency
-        paper = args.paper_module or paper
-        t_train = time.perf_counter() - t0
-        t_d = ControllerConfig.for_scenario(scen).loop_latency_s
-        print(f"world {args.world!r}: {len(scen.zones)} zones × references {list(scen.test.references_N)} N × "
-              f"seeds {list(scen.test.seeds)}; σ = {scen.sensor.noise_std_N} N, "
-              f"{scen.robot.command_delay_steps} + {scen.sensor.delay_steps} periods of command + sensor delay, "
-              f"{scen.robot.tracking_time_constant_s * 1e3:g} ms lag (T_d = {t_d * 1e3:.1f} ms), moving surface")
-        result = evaluate(scen, latency, work, paper_module=paper, progress=_progress("evaluate"),
-                          write_logs=args.out is not None)
-        extra, binding = extra_rows(scen, latency, paper)
-
-    summary = summarize([*result.records, *extra])
-    print()
-    print("Goals (all 5 zones × 4 references × 3 seeds):")
-    print(goal_markdown(summary))
-    print("Per split:")
-    print(summary_markdown(summary))
-    print("Latency cap binding (share of REGULATE periods in which the cap lowered the policy's Kp):")
-    for name, frac in binding.items():
-        print(f"- {name}: {100 * frac:.1f} %")
-    by = {(r.controller, r.split): r for r in summary}
-    base = by.get(("fixed_pi", "unseen"))
-    for name in ("module", "module_paper", "oracle_vi", "stiffness_sched", "cap_only", "paper_vi_improved"):
-        mine = by.get((name, "unseen"))
-        if mine is None or base is None:
-            continue
-        a = math.inf if mine.settling_worst_s is None else mine.settling_worst_s
-        b = math.inf if base.settling_worst_s is None else base.settling_worst_s
-        ratio = a / b if math.isfinite(a) and math.isfinite(b) and b > 0 else math.nan
-        print(f"worst-case settling on unseen zones: {name} {a:.2f} s vs fixed_pi {b:.2f} s "
-              f"→ ratio {ratio:.2f} ({'better' if a < b else 'NOT better'})")
-    cap = by.get(("cap_only", "all"))
-    mine = by.get(("module", "all"))
-    if cap is not None and mine is not None:
-        better = [g.name for g in GOALS if g.value(mine) < g.value(cap)]
-        worse = [g.name for g in GOALS if g.value(mine) > g.value(cap)]
-        print(f"module (latency-aware VI) against the cap alone (all zones): better on "
-              f"{', '.join(better) or 'nothing'}; worse on {', '.join(worse) or 'nothing'}.")
-    for line in headline(summary):
-        print(f"- {line}")
-    p99 = controller_step_p99_us()
-    if p99 is not None:
-        print(f"controller step p99 (controller benchmark): {p99:.1f} µs (goal < 50 µs): "
-              f"{'PASS' if p99 < 50 else 'FAIL'}")
-    else:
-        st = measure_step_us(Path(latency))
-        verdict = "PASS" if st["wall_p99"] < 50 else ("PASS on CPU time" if st["cpu_p99"] < 50 else "FAIL")
-        print(f"controller step (module, improved preset), {st['n']:.0f} steps: wall p50 {st['wall_p50']:.1f} µs, "
-              f"p99 {st['wall_p99']:.1f} µs; thread-CPU p50 {st['cpu_p50']:.1f} µs, p99 {st['cpu_p99']:.1f} µs "
-              f"(goal p99 < 50 µs): {verdict}")
-    print(f"goals checked: {', '.join(g.name for g in GOALS)}")
-    print(f"wall time: modules {t_train:.1f} s, evaluation {result.wall_time_s:.1f} s "
-          f"({len(result.records)} presses, + {len(extra)} extra)")
+        for name in names:
+            run_world(name, args, work)
+        for label, path in (("learned", args.learned or work / "pipeline" / "learned_gain.json"),
+                            ("module", args.module or work / "pipeline" / "module_latency.json")):
+            if not Path(path).exists():
+                continue
+            st = measure_step_us(Path(path), kind=label)
+            verdict = "PASS" if st["wall_p99"] <= 50 else ("PASS on CPU time" if st["cpu_p99"] <= 50 else "FAIL")
+            print(f"controller step ({label}), {st['n']:.0f} steps: wall p50 {st['wall_p50']:.1f} µs, "
+                  f"p99 {st['wall_p99']:.1f} µs; thread-CPU p50 {st['cpu_p50']:.1f} µs, p99 {st['cpu_p99']:.1f} µs "
+                  f"(goal p99 ≤ 50 µs): {verdict}")
     return 0
 
 

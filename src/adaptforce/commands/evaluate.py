@@ -203,6 +203,8 @@ def register(app: typer.Typer) -> None:
         use_paper = paper_module is not None and "module_paper" in names
         mod_paper = AdaptationModule.load(paper_module) if use_paper else None
         tuned = load_tuned_baselines(baselines_from) if baselines_from is not None else None
+        if "learned" in names and learned is None:
+            raise InputError("--controllers learned needs --learned learned_gain.json (`adaptforce learn` writes one)")
         policy = load_learned_gain(learned) if learned is not None and "learned" in names else None
         with rich_progress("evaluate") as progress:
             result = run_evaluation(

@@ -12,6 +12,7 @@ from rich.markup import escape
 from ..adaptation import ClosedLoopConfig
 from ..config import load_scenario
 from ..errors import InputError
+from ..pipeline.learn import check_output
 from ..pipeline.learn import learn as run_learn
 from ..progress import rich_progress
 from ._common import ScenarioOpt, console
@@ -54,7 +55,8 @@ def register(app: typer.Typer) -> None:
         """
         if iterations is not None and iterations < 1:
             raise InputError(f"--iterations {iterations}: must be >= 1")
-        scen = load_scenario(scenario)  # a bad scenario fails here, before the progress bar
+        check_output(out)  # bad inputs fail here, before the progress bar
+        scen = load_scenario(scenario)
         cfg = ClosedLoopConfig.quick(seed=seed) if quick else ClosedLoopConfig(seed=seed)
         if iterations is not None:
             cfg = dataclasses.replace(cfg, iterations=iterations)

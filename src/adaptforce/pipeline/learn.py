@@ -22,7 +22,7 @@ from ..errors import InputError
 from ..plots import learned as plots
 from ..progress import ProgressFn
 
-__all__ = ["LearnRun", "learn"]
+__all__ = ["LearnRun", "check_output", "learn"]
 
 
 @dataclass
@@ -42,6 +42,26 @@ class LearnRun:
     result: ClosedLoopResult
     policy_path: Path
     figures: list[Path]
+
+
+def check_output(out_path: str | Path) -> Path:
+    """The output path of :func:`learn`, checked before any work: a file name in a folder that
+    is (or can be) one.
+
+    Raises
+    ------
+    InputError
+        If it is a folder, or its parent is a file.
+    """
+    out = Path(out_path)
+    if out.is_dir():
+        raise InputError(f"{out}: --out must be a file name such as learned_gain.json, not a folder")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"{parent}: not a folder, cannot write {out.name} under it")
+            break
+    return out
 
 
 def learn(scenario: ScenarioConfig | str | Path | None, out_path: str | Path,
@@ -68,11 +88,7 @@ def learn(scenario: ScenarioConfig | str | Path | None, out_path: str | Path,
         On a bad output path or a controller the model does not reproduce.
     """
     scen = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
-    out = Path(out_path)
-    if out.is_dir():
-        raise InputError(f"{out}: --out must be a file name such as learned_gain.json, not a folder")
-    if out.parent.exists() and not out.parent.is_dir():
-        raise InputError(f"{out.parent}: not a folder, cannot write {out.name} there")
+    out = check_output(out_path)
     cfg = config or ClosedLoopConfig()
     cfg = dataclasses.replace(cfg, ranges=dataclasses.replace(cfg.ranges, period_s=scen.robot.period_s))
     consts = ControllerConstants.from_config(ControllerConfig.for_scenario(scen, error_prediction=True))
