@@ -1,10 +1,17 @@
-"""Epoch time of training the adaptation module: the jitted JAX epoch against plain NumPy.
+"""Epoch time of training the adaptation module: the jitted JAX epoch against plain NumPy, and
+the fused leave-one-zone-out runs against the same runs one after the other.
 
-The claim: one JAX epoch (shuffle, ``lax.scan`` over every batch of 64, Adam) takes a fraction
-of a second on the paper-sized dataset (3 zones × 41 references × 1001 depths ≈ 123k rows), so
-the paper's 200 epochs take well under a minute. The reference in the same run is the same
-network, loss and Adam written in NumPy with hand-derived gradients, one Python iteration per
-batch (what a dependency-free implementation would do).
+The claims:
+
+1. One JAX epoch (shuffle, ``lax.scan`` over every batch of 64, Adam) takes a fraction of a
+   second on the paper-sized dataset (3 zones × 41 references × 1001 depths ≈ 123k rows), so
+   the paper's 200 epochs take well under a minute. The reference in the same run is the same
+   network, loss and Adam written in NumPy with hand-derived gradients, one Python iteration
+   per batch (what a dependency-free implementation would do).
+2. What ``adaptforce train`` runs with leave-one-zone-out (the run on all zones plus one run
+   per held-out zone) trains faster fused into one program (``_fit_folds``) than as separate
+   runs (``_fit`` per fold, the code it reproduces), and to the same weights up to float32
+   round-off. The reference in the same run is the separate runs.
 
 Usage::
 
@@ -20,17 +27,49 @@ import time
 import numpy as np
 
 from adaptforce.adaptation import Dataset, TrainConfig, _fit, _init_params
+from adaptforce.adaptation.training import _fit_folds, _fused_fns_cached, _fuses, _jax_fns_cached
 
 
-def dataset(n: int, seed: int = 0) -> Dataset:
-    """Random features with the real problem's scales and a smooth positive target."""
+def dataset(n: int, seed: int = 0, zones: int = 3) -> Dataset:
+    """Random features with the real problem's scales and a smooth positive target, the rows
+    split into ``zones`` equal zones (as the paper's three zones are)."""
     rng = np.random.default_rng(seed)
     feats = np.column_stack([rng.uniform(4, 24, n), rng.uniform(0, 120, n), rng.uniform(140, 27000, n)])
     kp = 0.09 / (1.0 + feats[:, 2] * 0.03 / (1.0 + feats[:, 0]))
     return Dataset(
-        features=feats, kp=kp, zone_index=np.zeros(n, dtype=np.int64), reference_index=np.zeros(n, dtype=np.int64),
-        x_m=np.zeros(n), zones=("synthetic",), references_N=np.array([1.0]),
+        features=feats, kp=kp, zone_index=np.arange(n, dtype=np.int64) * zones // n,
+        reference_index=np.zeros(n, dtype=np.int64), x_m=np.zeros(n),
+        zones=tuple(f"zone {z}" for z in range(zones)), references_N=np.array([1.0]),
     )
+
+
+def lozo_comparison(ds: Dataset, cfg: TrainConfig) -> None:
+    """Claim 2: the run on all zones and the leave-one-zone-out runs, separate and fused."""
+    masks = [np.ones(len(ds), dtype=bool), *(ds.zone_index != z for z in ds.present_zones)]
+    # Both start uncompiled (claim 1 compiled the all-rows program).
+    _jax_fns_cached.cache_clear()
+    _fused_fns_cached.cache_clear()
+    t0 = time.perf_counter()
+    separate = [_fit(ds if m.all() else ds.subset(m), cfg) for m in masks]
+    t_separate = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fused = _fit_folds(ds, masks, cfg)
+    t_fused = time.perf_counter() - t0
+    # Per epoch without the compiling first one: the separate runs' medians add up.
+    sep_epoch = sum(float(np.median(r.epoch_time_s[1:])) for r in separate)
+    fused_epoch = float(np.median(fused[0].epoch_time_s[1:]))
+    dw = max(float(np.max(np.abs(a - b))) for f, s in zip(fused, separate, strict=True)
+             for a, b in zip(f.module.weights + f.module.biases, s.module.weights + s.module.biases, strict=True))
+    print(f"\nall zones + {len(masks) - 1} leave-one-zone-out runs ({len(masks)} runs), {cfg.epochs} epochs each")
+    print(f"{'implementation':34s} {'s / epoch':>10s} {'total [s]':>10s} {'ratio':>7s}")
+    print(f"{'separate runs (_fit, reference)':34s} {sep_epoch:10.3f} {t_separate:10.2f} {1.0:7.2f}")
+    print(f"{'fused (_fit_folds, one program)':34s} {fused_epoch:10.3f} {t_fused:10.2f} {sep_epoch / fused_epoch:7.2f}")
+    first = sum(float(r.epoch_time_s[0]) for r in separate)
+    print(f"first epochs (compilation): separate {first:.2f} s, fused {fused[0].epoch_time_s[0]:.2f} s; "
+          "totals include them")
+    print(f"largest weight difference, fused against separate: {dw:.1e}")
+    print(f"`adaptforce train` {'fuses' if _fuses(cfg, len(masks)) else 'does not fuse'} these runs "
+          "(it fuses while runs × widest hidden layer ≤ 64)")
 
 
 def numpy_epochs(ds: Dataset, cfg: TrainConfig, epochs: int) -> list[float]:
@@ -76,10 +115,11 @@ def main() -> None:
     ap.add_argument("--rows", type=int, default=3 * 41 * 1001)
     ap.add_argument("--hidden", default="6,3")
     ap.add_argument("--epochs", type=int, default=4, help="timed epochs per implementation (default 4)")
+    ap.add_argument("--zones", type=int, default=3, help="zones of the leave-one-zone-out comparison (default 3)")
     args = ap.parse_args()
     cfg = TrainConfig(hidden=tuple(int(h) for h in args.hidden.split(",")), epochs=args.epochs + 1,
                       leave_one_zone_out=False)
-    ds = dataset(args.rows)
+    ds = dataset(args.rows, zones=args.zones)
     res = _fit(ds, cfg)
     jax_epoch = float(np.median(res.epoch_time_s[1:]))
     np_epoch = float(np.median(numpy_epochs(ds, cfg, max(1, args.epochs // 2))))
@@ -89,6 +129,8 @@ def main() -> None:
     print(f"{'JAX (jitted epoch, lax.scan)':34s} {jax_epoch:10.3f} {200 * jax_epoch:15.1f} {1.0:7.2f}")
     print(f"{'NumPy (manual backprop + Adam)':34s} {np_epoch:10.3f} {200 * np_epoch:15.1f} {np_epoch / jax_epoch:7.2f}")
     print(f"JAX first epoch (includes compilation): {res.epoch_time_s[0]:.2f} s")
+    if args.zones >= 2:
+        lozo_comparison(ds, cfg)
 
 
 if __name__ == "__main__":

@@ -45,7 +45,8 @@ def _run(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
 
 @pytest.mark.slow
 def test_train_writes_module_figures_and_summary(tmp_path: Path) -> None:
-    pytest.importorskip("jax")
+    # Without the 'train' extra, `train` exits non-zero with a message naming it: this test
+    # fails then, never skips.
     pol = _policies(tmp_path / "policies.npz")
     cfg = tmp_path / "train.toml"
     cfg.write_text("learning_rate = 3e-3\nbatch_size = 32\n")

@@ -7,7 +7,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..adaptation import LozoResult, TrainConfig, TrainResult, _fit, build_dataset, leave_one_zone_out
+from ..adaptation import LozoResult, TrainConfig, TrainResult, _fit, build_dataset
+from ..adaptation.training import _fit_with_lozo
 from ..errors import InputError
 from ..plots import training as plots
 from ..progress import ProgressFn
@@ -54,15 +55,14 @@ def train_from_file(
         raise InputError(f"{out}: --out must be a file name such as module.json, not a folder")
     policy_set = policies if isinstance(policies, PolicySet) else load_policies(policies)
     dataset = build_dataset(policy_set)
-    n_lozo = len(dataset.present_zones) if cfg.leave_one_zone_out and len(dataset.present_zones) >= 2 else 0
-    total = cfg.epochs * (1 + n_lozo)
-    result = _fit(dataset, cfg, progress=progress, progress_total=total, label="all zones")
     lozo: list[LozoResult] = []
     note = None
-    if cfg.leave_one_zone_out:
-        if n_lozo:
-            lozo = leave_one_zone_out(dataset, cfg, progress, progress_offset=cfg.epochs, progress_total=total)
-        else:
+    if cfg.leave_one_zone_out and len(dataset.present_zones) >= 2:
+        # The main run and the leave-one-zone-out runs train together, in one program.
+        result, lozo = _fit_with_lozo(dataset, cfg, progress)
+    else:
+        result = _fit(dataset, cfg, progress=progress, label="all zones")
+        if cfg.leave_one_zone_out:
             note = "leave-one-zone-out needs at least two zones with usable policies"
     evaluation: dict[str, Any] = {"zones": [f.as_dict() for f in result.zone_fits]}
     if lozo:

@@ -20,8 +20,6 @@ import math
 import numpy as np
 import pytest
 
-pytest.importorskip("jax")
-
 from adaptforce.adaptation.closed_loop import (
     ClosedLoopConfig,
     ControllerConstants,

@@ -29,6 +29,8 @@ from adaptforce.control import ControllerConfig, HybridController
 from adaptforce.control.gains import GainState
 from adaptforce.errors import ArtifactError, InputError
 
+from .conftest import require_train_extra
+
 
 def _policy(hidden: tuple[int, ...] = (8,), seed: int = 3, g_max: float = 1.2) -> LearnedGainPolicy:
     rng = np.random.default_rng(seed)
@@ -109,7 +111,7 @@ def test_features_are_dimensionless() -> None:
 
 def test_serving_agrees_with_the_jax_training_forward() -> None:
     """The network and the features in JAX (float32, as trained) against serving (float64)."""
-    pytest.importorskip("jax")
+    require_train_extra()
     import jax.numpy as jnp
 
     from adaptforce.adaptation.closed_loop import jax_features, mlp_gain, policy_params

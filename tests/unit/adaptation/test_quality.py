@@ -7,8 +7,7 @@ import pytest
 
 from adaptforce.adaptation.quality import evaluate_fit
 
-pytest.importorskip("jax")
-pytest.importorskip("optax")
+# JAX is needed by the ``trained`` fixture only, which fails (never skips) without it.
 
 
 def test_evaluate_fit_per_zone(trained) -> None:

@@ -1,4 +1,5 @@
-"""adaptation.training: JAX + optax training, its determinism and correctness, leave-one-zone-out.
+"""adaptation.training: JAX + optax training, its determinism and correctness, leave-one-zone-out,
+and the fused runs against the separate ones.
 
 Training tests use small synthetic problems (a few thousand rows, a few epochs) so that the
 whole file runs in well under a minute; JIT compilation dominates.
@@ -17,7 +18,10 @@ from adaptforce.adaptation.dataset import Dataset, build_dataset
 from adaptforce.adaptation.quality import evaluate_fit
 from adaptforce.adaptation.training import (
     Normalization,
+    TrainResult,
     _fit,
+    _fit_folds,
+    _fuses,
     _init_params,
     jax_predict,
     leave_one_zone_out,
@@ -28,8 +32,12 @@ from adaptforce.value_iteration.policy_set import PolicySet
 
 from .helpers import QUICK
 
-pytest.importorskip("jax")
-pytest.importorskip("optax")
+try:  # a test dependency: without it this file fails to collect, and the suite fails (never skips)
+    import jax  # noqa: F401
+    import optax  # noqa: F401
+except ImportError as err:
+    raise ImportError(f"{err.name} not installed: pip install 'adaptforce[train]' "
+                      "(or '.[test]' for every test dependency)") from err
 
 
 def test_training_is_deterministic_for_a_seed(policies: PolicySet, trained) -> None:
@@ -128,13 +136,72 @@ def test_init_keeps_every_hidden_unit_alive() -> None:
 def test_too_few_rows_for_a_batch_is_an_input_error() -> None:
     with pytest.raises(InputError, match="fewer than batch_size"):
         _fit(_teacher_problem(n=40), QUICK)
+    ds = _teacher_problem(n=200)
+    with pytest.raises(InputError, match=r"\(small\) has 40 rows, fewer than batch_size"):
+        _fit_folds(ds, [np.ones(200, dtype=bool), np.arange(200) < 40], QUICK, labels=["all", "small"])
+
+
+def _max_abs_diff(a: TrainResult, b: TrainResult) -> float:
+    """Largest difference between two runs' weights and biases."""
+    pairs = zip(a.module.weights + a.module.biases, b.module.weights + b.module.biases, strict=True)
+    return max(float(np.max(np.abs(x - y))) for x, y in pairs)
+
+
+# Fused against separate runs. Both do the same arithmetic on bit-identical inputs (each fold's
+# rows standardized with its own statistics, the same initialization, the same shuffles from
+# the same seed); only the order of float32 summations differs (the block-diagonal products
+# add exact zeros in between, the batch losses are summed per segment). Measured on this
+# problem: weights within 4e-7, losses and predictions within 4e-7 relative. The bounds below
+# are 25× that, and 1000× below what one real difference does here: statistics from other
+# rows, or the same rows in another batch order, move the weights by 3e-2 to 3e-1 (checked
+# in the test itself).
+FUSED_WEIGHT_ATOL = 1e-5
+FUSED_LOSS_RTOL = 1e-5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["accumulate", "sequential"])
+def test_fused_folds_reproduce_the_separate_runs(policies: PolicySet, mode: str) -> None:
+    ds = build_dataset(policies)
+    # Three folds of 37, 56 and 28 batches, not in size order: three segments, and the
+    # program's fold order differs from the masks' order.
+    masks = [ds.zone_index != 0, np.ones(len(ds), dtype=bool), ds.reference_index < 3]
+    assert [int(m.sum()) // QUICK.batch_size for m in masks] == [37, 56, 28]
+    cfg = dataclasses.replace(QUICK, epochs=3, micro_batch_mode=mode)
+    fused = _fit_folds(ds, masks, cfg)
+    separate = [_fit(ds.subset(m), cfg) for m in masks]
+    for f, s in zip(fused, separate, strict=True):
+        assert len(f.dataset) == len(s.dataset)
+        np.testing.assert_array_equal(f.module.feature_mean, s.module.feature_mean)  # the fold's own rows
+        assert f.module.kp_scale == s.module.kp_scale
+        assert _max_abs_diff(f, s) < FUSED_WEIGHT_ATOL
+        np.testing.assert_allclose(f.loss_history, s.loss_history, rtol=FUSED_LOSS_RTOL, atol=0)
+        np.testing.assert_allclose(f.batch_loss_history, s.batch_loss_history, rtol=FUSED_LOSS_RTOL, atol=0)
+        kp_f = f.module.predict(*ds.features.T)
+        kp_s = s.module.predict(*ds.features.T)
+        np.testing.assert_allclose(kp_f, kp_s, rtol=0, atol=FUSED_LOSS_RTOL * s.module.kp_max)
+        assert f.module.training["updates_per_epoch"] == s.module.training["updates_per_epoch"]
+    # The controls: the tolerance does tell apart a fold standardized over all rows ...
+    sub = ds.subset(masks[0])
+    all_rows_stats = Normalization.fit(ds.features, sub.kp)
+    assert _max_abs_diff(fused[0], _fit(sub, cfg, normalization=all_rows_stats)) > 1000 * FUSED_WEIGHT_ATOL
+    # ... and the same rows in another batch order (a different row order, same permutations).
+    order = np.random.default_rng(5).permutation(len(sub))
+    shuffled = dataclasses.replace(sub, features=sub.features[order], kp=sub.kp[order],
+                                   zone_index=sub.zone_index[order], reference_index=sub.reference_index[order],
+                                   x_m=sub.x_m[order])
+    assert _max_abs_diff(fused[0], _fit(shuffled, cfg)) > 1000 * FUSED_WEIGHT_ATOL
 
 
 @pytest.mark.slow
 def test_leave_one_zone_out_holds_each_zone_out(policies: PolicySet) -> None:
     ps = dataclasses.replace(policies)
-    runs = leave_one_zone_out(ps, dataclasses.replace(QUICK, epochs=2))
+    calls: list[tuple[int, int]] = []
+    runs = leave_one_zone_out(ps, dataclasses.replace(QUICK, epochs=2),
+                              lambda done, total, _: calls.append((done, total)), progress_offset=5, progress_total=7)
     assert [r.held_out for r in runs] == list(ps.zones)
+    # The three runs train together: one report per fused epoch.
+    assert calls == [(6, 7), (7, 7)]
     ds = build_dataset(ps)
     for r in runs:
         assert r.held_out not in r.train_zones and len(r.train_zones) == 2
@@ -148,3 +215,15 @@ def test_leave_one_zone_out_holds_each_zone_out(policies: PolicySet) -> None:
         stop_reason=ps.stop_reason[:1],
     )
     assert leave_one_zone_out(single, QUICK) == []
+
+
+@pytest.mark.slow
+def test_wide_nets_train_their_runs_one_after_the_other(policies: PolicySet) -> None:
+    # 3 runs × 32 units is past the width where fusing pays: separate runs, each reporting its epochs.
+    cfg = dataclasses.replace(QUICK, epochs=1, hidden=(32, 32))
+    assert not _fuses(cfg, 3) and _fuses(dataclasses.replace(cfg, hidden=(16, 16)), 3)
+    calls: list[tuple[int, int, str]] = []
+    runs = leave_one_zone_out(policies, cfg, lambda done, total, msg: calls.append((done, total, msg)))
+    assert [(done, total) for done, total, _ in calls] == [(1, 3), (2, 3), (3, 3)]
+    assert [msg.split(":")[0] for _, _, msg in calls] == [f"without {z}" for z in policies.zones]
+    assert [r.held_out for r in runs] == list(policies.zones)

@@ -16,11 +16,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("pydrake")
-
 from adaptforce.config import from_mapping
 from adaptforce.tissue import TissueModel, ZoneModel
 from adaptforce.value_iteration import SolveConfig, solve_policies
+
+try:  # a test dependency: without it this file fails to collect, and the suite fails (never skips)
+    import pydrake  # noqa: F401
+except ImportError as err:
+    raise ImportError("pydrake not installed: pip install 'adaptforce[drake]' "
+                      "(or '.[test]' for every test dependency)") from err
 
 pytestmark = pytest.mark.drake
 
