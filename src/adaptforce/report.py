@@ -46,6 +46,14 @@ _FIGURE_SECTIONS: tuple[tuple[str, tuple[str, ...], str], ...] = (
         "trained without a zone predicts that zone: the paper's claim that the policies generalize.",
     ),
     (
+        "The learned controller",
+        ("learned_gain",),
+        "The learned controller (`adaptforce learn`): the mean closed-loop cost of each training update "
+        "(fresh randomised tissue and robots every update), and the loop gain per period g = Kp·ŝ·T its "
+        "network asks for against the predicted error, at rest and arriving at full speed, at two noise "
+        "levels; g = 1 is deadbeat, the `smith` rule is one constant g.",
+    ),
+    (
         "Experiments (paper Fig. 9)",
         ("fig9", "force_time", "response"),
         "True contact force (what the person feels) against time, one panel per zone, one line "
@@ -123,7 +131,8 @@ def _classify(figures: Sequence[Path]) -> tuple[dict[str, list[Path]], list[Path
     other: list[Path] = []
     # The experiment figures have fixed names (fig9_<controller>, comparison_*) that may contain
     # another section's keyword (fig9_module): match them first.
-    priority = sorted(_FIGURE_SECTIONS, key=lambda sec: not sec[0].startswith(("Experiments", "Comparison")))
+    priority = sorted(_FIGURE_SECTIONS, key=lambda sec: not sec[0].startswith(("Experiments", "Comparison",
+                                                                                "The learned")))
     for p in figures:
         name = p.name.lower()
         for title, keys, _ in priority:
