@@ -6,7 +6,7 @@ run takes is timed. Each configuration is timed per call with ``perf_counter_ns`
 reference in the same run is one step of the built-in simulator (its physics per period),
 and the last column is the CPU-time p99 as a ratio to the 50 µs budget.
 
-    python benchmarks/controller_step.py [--repeats 20] [--module module.json]
+    python benchmarks/controller_step.py [--repeats 20] [--module module.json] [--learned learned_gain.json]
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from adaptforce.control import (
     ModuleGain,
     StiffnessScheduledGain,
 )
+from adaptforce.control.gains import SmithGain
 from adaptforce.loop import run_episode
 from adaptforce.robots.protocol import Observation
 from adaptforce.robots.sim import SimulatedArm
@@ -126,6 +127,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--module", default=None, help="a module.json to time instead of a stand-in network")
+    ap.add_argument("--learned", default=None, help="a learned_gain.json to time the learned controller with")
     args = ap.parse_args()
     sc = load_scenario()
     obs = replay_observations(sc)
@@ -139,9 +141,16 @@ def main() -> None:
         f"improved + {mname}": (ModuleGain(module), {}),
         f"paper + {mname}": (ModuleGain(module), {"preset": "paper"}),
         "improved + fixed gain": (FixedGain(1.0), {}),
+        "smith (predicted error)": (SmithGain(0.4), {"error_prediction": True}),
         "improved + scheduled, rls": (StiffnessScheduledGain(0.05), {"detector": "rls"}),
         "improved + fixed, filtered": (FixedGain(1.0), {"detector": "filtered"}),
     }
+    if args.learned:
+        from adaptforce.adaptation import LearnedGain, load_learned_gain
+
+        lcfg = ControllerConfig.for_scenario(sc, error_prediction=True)
+        configs["learned (predicted error)"] = (LearnedGain.for_config(load_learned_gain(args.learned), lcfg),
+                                                {"error_prediction": True})
     sim = time_sim(sc, len(obs) * args.repeats)
     ref = float(np.percentile(sim, 99))
     print(f"{len(obs)} replayed periods x {args.repeats} repeats; reference: one simulator period "
