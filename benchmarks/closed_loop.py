@@ -183,8 +183,10 @@ def measure_step_us(module_path: Path, repeats: int = 20, *, kind: str = "module
 
 def run_world(name: str, args: argparse.Namespace, work: Path) -> None:
     """Train what is missing, evaluate every controller, print the tables of one world."""
+    from adaptforce.adaptation import load_module
     from adaptforce.control import ControllerConfig
     from adaptforce.evaluation import evaluate, goal_markdown, headline
+    from adaptforce.evaluation.grid import with_tissue_offset
     from adaptforce.pipeline.learn import learn
 
     scen = world(name, args.scenario)
@@ -194,8 +196,9 @@ def run_world(name: str, args: argparse.Namespace, work: Path) -> None:
         latency, paper = train_modules(work / "pipeline", scen)
     learned = args.learned
     if learned is None:
-        learned = learn(scen, work / "pipeline" / "learned_gain.json", figures=False,
-                        progress=_progress("learn")).policy_path
+        # As the demo: the learned controller's detector takes f₀ from the module's fitted tissue.
+        learned = learn(with_tissue_offset(scen, load_module(latency)), work / "pipeline" / "learned_gain.json",
+                        figures=False, progress=_progress("learn")).policy_path
     t_train = time.perf_counter() - t0
     t_d = ControllerConfig.for_scenario(scen).loop_latency_s
     print(f"\n## world {name!r}: {WORLD_NOTES.get(name, 'from ' + str(args.scenario))}")

@@ -199,7 +199,9 @@ def register(app: typer.Typer) -> None:
         names = _split_list(controllers, "controllers") or list(default)
         # Load the inputs before the progress bar starts, so that a bad file is one clean line.
         scen = load_scenario(scenario)
-        mod = AdaptationModule.load(module) if any(n.startswith("module") for n in names) else None
+        # Loaded for every evaluation: the module rows use it, and every row's detector takes f₀
+        # from the tissue it was trained on.
+        mod = AdaptationModule.load(module)
         use_paper = paper_module is not None and "module_paper" in names
         mod_paper = AdaptationModule.load(paper_module) if use_paper else None
         tuned = load_tuned_baselines(baselines_from) if baselines_from is not None else None

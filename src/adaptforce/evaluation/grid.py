@@ -297,7 +297,9 @@ def prepare_grid(
     if uses_module and mod is None:
         raise InputError("controllers 'module' and 'module_paper' need an adaptation module (module.json)")
     mod_paper = _resolve_module(paper_module) if paper_module is not None and "module_paper" in names else mod
-    scen = with_tissue_offset(scen, mod)
+    # Every row's detector takes f₀ from the given module's tissue, also when no module row runs,
+    # so that a row's presses do not depend on which other rows are in the evaluation.
+    scen = with_tissue_offset(scen, mod if mod is not None or module is None else _resolve_module(module))
     policy = None
     if "learned" in names:
         if learned is None:

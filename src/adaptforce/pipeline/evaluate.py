@@ -138,6 +138,13 @@ def _provenance(grid: GridResult, scenario_name: str) -> dict[str, Any]:
             {"layer_sizes": list(plan.learned.layer_sizes), "g_max": plan.learned.g_max,
              "presses_simulated": t.get("presses_simulated"), "train_s": t.get("train_s")})
     detector = ControllerConfig.for_scenario(scen)
+    # Who decided Kp, per row over every press (as in summary.json): the policy, or the cap, a
+    # floor or a clip.
+    for row in summarize(grid.records):
+        if row.split == "all" and row.controller in names:
+            params.setdefault(row.controller, {})["decided"] = {
+                "regulate_periods": row.regulate_periods, "override_share": row.override_share,
+                "cap_share": row.cap_share, "floor_share": row.floor_share, "clip_share": row.clip_share}
     return {
         "schema_version": 1,
         "backend": backend,
