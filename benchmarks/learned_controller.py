@@ -33,10 +33,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -47,24 +47,13 @@ SMITH_MARGINS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 
 
 def world(name: str) -> Any:
-    """The scenario of a named world."""
-    from adaptforce.config import SurfaceMotion, load_scenario
+    """The scenario of a named world: the worlds of ``benchmarks/closed_loop.py`` (one definition)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import closed_loop  # type: ignore[import-not-found]
 
-    base = load_scenario(None)
-    rep = dataclasses.replace
-    if name == "default":
-        return base
-    if name == "delay":
-        return rep(base, robot=rep(base.robot, command_delay_steps=2, tracking_time_constant_s=0.04),
-                   sensor=rep(base.sensor, delay_steps=2))
-    if name == "noise":
-        return rep(base, sensor=rep(base.sensor, noise_std_N=0.3))
-    if name == "underestimate":
-        return rep(base, robot=rep(base.robot, velocity_gain=1.3))
-    if name == "breathing":
-        motion = SurfaceMotion(amplitude_m=0.0015, frequency_Hz=0.25)
-        return rep(base, zones=tuple(rep(z, surface_motion=motion) for z in base.zones))
-    raise SystemExit(f"unknown world {name!r} (choose from {', '.join(WORLDS)})")
+    if name not in WORLDS:
+        raise SystemExit(f"unknown world {name!r} (choose from {', '.join(WORLDS)})")
+    return closed_loop.world(name)
 
 
 def learned_controller(policy: Any, scenario: Any) -> Any:

@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 from ..artifacts import read_json, write_json
 from ..control.gains import GainState
 from ..errors import ArtifactError, InputError
-from .checks import _check_array
+from .checks import _check_array, check_mlp_layers
 
 LEARNED_GAIN_SCHEMA_VERSION = 1
 LEARNED_GAIN_KIND = "adaptforce.learned_gain"
@@ -140,21 +140,7 @@ class LearnedGainPolicy:
     evaluation: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        ws = tuple(np.asarray(w, dtype=float) for w in self.weights)
-        bs = tuple(np.asarray(b, dtype=float) for b in self.biases)
-        if not ws or len(ws) != len(bs):
-            raise ArtifactError(f"layers: {len(ws)} weight matrices but {len(bs)} bias vectors")
-        n_in = N_LEARNED_FEATURES
-        for i, (w, b) in enumerate(zip(ws, bs, strict=True)):
-            if w.ndim != 2 or w.shape[0] != n_in:
-                raise ArtifactError(f"layers[{i}].weights: shape {w.shape}, expected ({n_in}, n_out)")
-            if b.shape != (w.shape[1],):
-                raise ArtifactError(f"layers[{i}].bias: shape {b.shape}, expected ({w.shape[1]},)")
-            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
-                raise ArtifactError(f"layers[{i}]: non-finite weights")
-            n_in = w.shape[1]
-        if n_in != 1:
-            raise ArtifactError(f"layers: the last layer has {n_in} outputs, expected 1 (the loop gain)")
+        ws, bs = check_mlp_layers(self.weights, self.biases, N_LEARNED_FEATURES, "the loop gain")
         g = self.g_max
         if isinstance(g, bool) or not isinstance(g, int | float | np.floating) or not 0.0 < float(g) <= 2.0:
             raise ArtifactError(f"g_max: must be a number in (0, 2], got {g!r}")

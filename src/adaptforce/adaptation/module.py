@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..artifacts import read_json, write_json
 from ..errors import ArtifactError
-from .checks import _check_array
+from .checks import _check_array, check_mlp_layers
 from .features import FEATURES, N_FEATURES
 from .support import TrainingSupport
 
@@ -79,21 +79,7 @@ class AdaptationModule:
     support: TrainingSupport | None = None
 
     def __post_init__(self) -> None:
-        ws = tuple(np.asarray(w, dtype=float) for w in self.weights)
-        bs = tuple(np.asarray(b, dtype=float) for b in self.biases)
-        if not ws or len(ws) != len(bs):
-            raise ArtifactError(f"module needs as many bias vectors as weight matrices ({len(ws)} vs {len(bs)})")
-        n_in = N_FEATURES
-        for i, (w, b) in enumerate(zip(ws, bs, strict=True)):
-            if w.ndim != 2 or w.shape[0] != n_in:
-                raise ArtifactError(f"layer {i}: weights have shape {w.shape}, expected ({n_in}, n_out)")
-            if b.shape != (w.shape[1],):
-                raise ArtifactError(f"layer {i}: bias has shape {b.shape}, expected ({w.shape[1]},)")
-            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
-                raise ArtifactError(f"layer {i}: non-finite weights")
-            n_in = w.shape[1]
-        if n_in != 1:
-            raise ArtifactError(f"the last layer has {n_in} outputs, expected 1 (Kp)")
+        ws, bs = check_mlp_layers(self.weights, self.biases, N_FEATURES, "Kp")
         vecs = {}
         for name in ("feature_mean", "feature_std", "feature_min", "feature_max"):
             vecs[name] = _check_array(np.asarray(getattr(self, name), dtype=float), (N_FEATURES,), name)
