@@ -44,6 +44,19 @@ Presets
     moving surface disturbs it; a PI term Ki = Kp/T_i with T_i = 5·T_d, integrating only
     within ``integral_band_N`` of the reference (so that it cannot wind up during the rise),
     bounded and reset on every transition, removes both without adding overshoot.
+
+    *The predicted error* (``error_prediction = true``, and for any policy that sets
+    ``predicts_error``, such as :class:`~adaptforce.control.gains.SmithGain` or the learned
+    gain). Every period the controller keeps the depth in flight — moved since the force reading
+    was taken, or commanded and not yet realised (:class:`~.prediction.MotionPredictor`) — and
+    the force once it has arrived, f_pred (:func:`~.prediction.predicted_force_N`). The P term
+    then acts on r − f_pred: a Smith predictor on force. The delay no longer bounds the gain,
+    so the latency cap gives way to a bound on the per-period loop gain,
+    Kp·ŝ_upper·T ≤ ``prediction_gain_limit`` (1 = deadbeat). Policies that implement
+    ``kp_state`` get the whole :class:`~adaptforce.control.gains.GainState`.
+
+    *Who decided.* :attr:`HybridController.override_periods` counts the REGULATE periods in
+    which the cap (or the bound), a module's floor or its clip, not the policy, set Kp.
 """
 
 from __future__ import annotations

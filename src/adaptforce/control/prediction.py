@@ -86,7 +86,8 @@ class MotionPredictor:
         self.reset()
 
     def reset(self) -> None:
-        """Nothing in flight, no position history (every mode transition)."""
+        """Nothing in flight, no position history (a fresh press). Mode changes keep the state:
+        every command, approach and retract included, goes through :meth:`command`."""
         self._positions.clear()
         self._queue.clear()
         self._queue.extend([0.0] * self._n_c)
