@@ -9,8 +9,9 @@ a baseline controller.
 module               concept
 ===================  ==============================================================
 :mod:`.config`       ``[controller]`` section, presets, the loop-latency model
-:mod:`.gains`        gain policies: fixed, scheduled, module, table
-:mod:`.controller`   the hybrid controller (modes, PID, cap, detector, safety)
+:mod:`.gains`        gain policies: fixed, scheduled, Smith, module, table; the delay state
+:mod:`.prediction`   the depth in flight and the predicted force (Smith predictor)
+:mod:`.controller`   the hybrid controller (modes, PID, cap or prediction, detector, safety)
 :mod:`.stiffness`    stiffness detectors
 :mod:`.pid`          the PID with anti-windup
 :mod:`.modes`        APPROACH / REGULATE / RETRACT / STOP with hysteresis
@@ -23,9 +24,21 @@ from .._compat import moved_names
 from .config import PRESETS, ControllerConfig, estimate_loop_latency_s
 from .controller import ControlOutput, HybridController
 from .force_mode import ForceModeBaseline
-from .gains import FixedGain, GainPolicy, KpPredictor, ModuleGain, PolicyTable, StiffnessScheduledGain, TabularGain
+from .gains import (
+    FixedGain,
+    GainPolicy,
+    GainState,
+    KpPredictor,
+    ModuleGain,
+    PolicyTable,
+    SmithGain,
+    StateGainPolicy,
+    StiffnessScheduledGain,
+    TabularGain,
+)
 from .modes import Mode, ModeConfig, ModeMachine, Transition
 from .pid import PID, PIDGains
+from .prediction import MotionPredictor, predicted_force_N
 from .safety import Fault, SafetyMonitor
 from .stiffness import (
     ExponentialStiffness,
@@ -48,17 +61,21 @@ __all__ = [
     "FixedGain",
     "ForceModeBaseline",
     "GainPolicy",
+    "GainState",
     "HybridController",
     "KpPredictor",
     "Mode",
     "ModeConfig",
     "ModeMachine",
     "ModuleGain",
+    "MotionPredictor",
     "PIDGains",
     "PolicyTable",
     "RLSStiffness",
     "RawStiffness",
     "SafetyMonitor",
+    "SmithGain",
+    "StateGainPolicy",
     "StiffnessDetector",
     "StiffnessLimits",
     "StiffnessScheduledGain",
@@ -66,6 +83,7 @@ __all__ = [
     "Transition",
     "estimate_loop_latency_s",
     "make_detector",
+    "predicted_force_N",
 ]
 
 # gain_from_spec turns text into a policy by loading files: pipeline work, served at its old path.

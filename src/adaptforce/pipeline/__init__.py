@@ -11,6 +11,7 @@ module                 step
 :mod:`.fit`            indentation CSVs → ``models.json`` + Fig. 6
 :mod:`.solve`          ``models.json`` → ``policies.npz`` + Fig. 7
 :mod:`.train`          ``policies.npz`` → ``module.json`` + training figures
+:mod:`.learn`          closed-loop training of the learned controller → ``learned_gain.json``
 :mod:`.evaluate`       every controller on the same presses → ``metrics.json`` + figures
 :mod:`.run`            one logged run on any backend → ``episode.csv`` + ``run.json``
 :mod:`.gains`          a gain policy from its short text form (``--gain``)
