@@ -26,7 +26,7 @@ _EPILOG = (
     "  adaptforce run --gain learned:learned_gain.json --reference-N 15 --out run_out\n\n"
     "The network is trained on simulated presses of randomised tissue (very soft to bony, "
     "relaxation, breathing) and robots (delays, lag, speed scaling, noise), not on the scenario's "
-    "zones: the scenario gives the controller settings ([controller]) and the control period. "
+    "zones: the scenario gives the controller settings (\\[controller]) and the control period. "
     "Writes learned_gain.json and, beside it, <stem>_learning.png (training curve) and <stem>_gain.png "
     "(the learned loop gain). Needs the 'train' extra (JAX): pip install 'adaptforce\\[train]'."
 )
@@ -39,7 +39,8 @@ def register(app: typer.Typer) -> None:
                                           show_default=False)],
         scenario: ScenarioOpt = None,
         iterations: Annotated[
-            int | None, typer.Option(help="Evolution-strategy updates (default 70).", show_default=False)
+            int | None, typer.Option(help=f"Evolution-strategy updates (default {ClosedLoopConfig().iterations}).",
+                                     show_default=False)
         ] = None,
         seed: Annotated[int, typer.Option(help="Seeds the worlds, the noise and the network.")] = 0,
         quick: Annotated[bool, typer.Option("--quick", help="A few seconds' training: a first look, not a "
