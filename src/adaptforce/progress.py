@@ -16,19 +16,53 @@ def no_progress(done: int, total: int, message: str) -> None:
     """The default callback: report nothing."""
 
 
+#: Under a pipe or in a log, a progress line at most this often [s].
+LINE_INTERVAL_S = 5.0
+
+
+class _LineProgress:
+    """Progress as plain lines on a non-terminal stream: one line per ``interval_s`` at most.
+
+    Short work prints nothing (the first line comes only after ``interval_s``), so an input error
+    found at the start is still the only line on stderr.
+    """
+
+    def __init__(self, description: str, write: Callable[[str], None], interval_s: float,
+                 clock: Callable[[], float]) -> None:
+        self._description, self._write, self._interval, self._clock = description, write, interval_s, clock
+        self._last = clock()
+
+    def __call__(self, done: int, total: int, message: str) -> None:
+        now = self._clock()
+        if now - self._last < self._interval:
+            return
+        self._last = now
+        count = f"{done}/{total}" if total else f"{done}"
+        self._write(f"{self._description}: {count} {message}".rstrip())
+
+
 @contextlib.contextmanager
-def rich_progress(description: str, *, transient: bool = False) -> Iterator[ProgressFn]:
+def rich_progress(description: str, *, transient: bool = False,
+                  interval_s: float = LINE_INTERVAL_S) -> Iterator[ProgressFn]:
     """A rich progress bar on stderr, as a ``(done, total, message)`` callback.
 
-    A ``transient`` bar exists only to be watched: when stderr is not a terminal (a log, a
-    pipe) it reports nothing, so that it cannot leave a stray blank line above an error.
+    When stderr is not a terminal (a log, a pipe) there is no bar: a plain line
+    ``description: done/total message`` every ``interval_s`` seconds at most, so that long work
+    is never silent and short work (or an error found at the start) adds no line. ``transient``:
+    the bar disappears when done.
     """
+    import sys
+    import time
+
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     console = Console(stderr=True)
-    if transient and not console.is_terminal:
-        yield no_progress
+    if not console.is_terminal:
+        def write(line: str) -> None:
+            print(line, file=sys.stderr, flush=True)
+
+        yield _LineProgress(description, write, interval_s, time.monotonic)
         return
     with Progress(
         TextColumn("[bold]{task.description}"),
