@@ -20,7 +20,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from .errors import ArtifactError
+from .errors import ArtifactError, InputError
 
 
 @contextlib.contextmanager
@@ -54,6 +54,40 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[An
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def check_output_file(path: str | os.PathLike[str], *, example: str,
+                      figures: Sequence[str | os.PathLike[str]] = ()) -> Path:
+    """An artifact's output path, checked before any work is done.
+
+    Parameters
+    ----------
+    path : path
+        Where the artifact goes (``--out``).
+    example : str
+        A good file name, for the message (``models.json``).
+    figures : sequence of paths
+        The figures the step writes beside it: none may be the artifact itself (``--out
+        models.png`` would have the figure overwrite the models).
+
+    Raises
+    ------
+    InputError
+        If the path is a folder, lies under a file, or is one of the figures' paths.
+    """
+    out = Path(path)
+    if out.is_dir():
+        raise InputError(f"{out}: --out must be a file name such as {example}, not a folder")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"{parent}: not a folder, cannot write {out.name} under it")
+            break
+    for fig in figures:
+        if Path(fig).resolve() == out.resolve():
+            raise InputError(f"{out}: its figure would be written to the same file and replace it; "
+                             f"name the output such as {example}")
+    return out
 
 
 def write_text(path: str | os.PathLike[str], text: str) -> Path:

@@ -69,3 +69,20 @@ def test_csv_floats_round_trip_exactly(tmp_path: Path) -> None:
     assert lines[:2] == ["# zone: z", "i,v"]
     back = [float(line.split(",")[1]) for line in lines[2:]]
     assert back[:3] == values[:3] and math.isnan(back[3])  # repr precision: bit-exact
+
+
+def test_check_output_file_refuses_folders_files_as_parents_and_figure_collisions(tmp_path) -> None:
+    from adaptforce.artifacts import check_output_file
+    from adaptforce.errors import InputError
+
+    ok = tmp_path / "new" / "models.json"
+    assert check_output_file(ok, example="models.json", figures=[ok.with_suffix(".png")]) == ok
+    with pytest.raises(InputError, match="not a folder"):
+        check_output_file(tmp_path, example="models.json")
+    blocker = tmp_path / "f.txt"
+    blocker.write_text("x")
+    with pytest.raises(InputError, match="not a folder"):
+        check_output_file(blocker / "m.json", example="models.json")
+    png = tmp_path / "models.png"
+    with pytest.raises(InputError, match="same file"):
+        check_output_file(png, example="models.json", figures=[png.with_suffix(".png")])

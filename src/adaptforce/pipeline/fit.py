@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..artifacts import check_output_file
 from ..indentation.fit import AveragedCurve, average_indentation, fit_zone_model, read_indentation_files
 from ..plots.tissue import plot_tissue_fits
 from ..progress import ProgressFn, no_progress
@@ -37,6 +38,8 @@ def fit_and_save(
     The figure goes to ``out_path`` with the suffix ``.png`` (``models.json`` → ``models.png``).
     """
     report = progress or no_progress
+    out = check_output_file(out_path, example="models.json",
+                            figures=(Path(out_path).with_suffix(".png"),) if plot else ())
     datas = read_indentation_files(csv_paths)
     models, curves = [], []
     report(0, len(datas), "")
@@ -45,7 +48,6 @@ def fit_and_save(
         models.append(fit_zone_model(d, curve))
         curves.append(curve)
         report(i + 1, len(datas), d.zone)
-    out = Path(out_path)
     save_models(out, models)
     fig_path = None
     if plot:

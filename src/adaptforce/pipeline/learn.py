@@ -16,9 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..adaptation.closed_loop import ClosedLoopConfig, ClosedLoopResult, ControllerConstants, train_closed_loop
+from ..artifacts import check_output_file
 from ..config import ScenarioConfig, load_scenario
 from ..control import ControllerConfig
-from ..errors import InputError
 from ..plots import learned as plots
 from ..progress import ProgressFn
 
@@ -44,24 +44,18 @@ class LearnRun:
     figures: list[Path]
 
 
-def check_output(out_path: str | Path) -> Path:
+def check_output(out_path: str | Path, *, figures: bool = True) -> Path:
     """The output path of :func:`learn`, checked before any work: a file name in a folder that
-    is (or can be) one.
+    is (or can be) one, and not the name of one of its figures.
 
     Raises
     ------
     InputError
-        If it is a folder, or its parent is a file.
+        If it is a folder, lies under a file, or would be overwritten by a figure.
     """
-    out = Path(out_path)
-    if out.is_dir():
-        raise InputError(f"{out}: --out must be a file name such as learned_gain.json, not a folder")
-    for parent in out.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise InputError(f"{parent}: not a folder, cannot write {out.name} under it")
-            break
-    return out
+    stem = Path(out_path).with_suffix("")
+    figs = (Path(f"{stem}_learning.png"), Path(f"{stem}_gain.png")) if figures else ()
+    return check_output_file(out_path, example="learned_gain.json", figures=figs)
 
 
 def learn(scenario: ScenarioConfig | str | Path | None, out_path: str | Path,
@@ -88,7 +82,7 @@ def learn(scenario: ScenarioConfig | str | Path | None, out_path: str | Path,
         On a bad output path or a controller the model does not reproduce.
     """
     scen = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
-    out = check_output(out_path)
+    out = check_output(out_path, figures=figures)
     cfg = config or ClosedLoopConfig()
     cfg = dataclasses.replace(cfg, ranges=dataclasses.replace(cfg.ranges, period_s=scen.robot.period_s))
     consts = ControllerConstants.from_config(ControllerConfig.for_scenario(scen, error_prediction=True))

@@ -7,7 +7,7 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import InputError
+from ..artifacts import check_output_file
 from ..plots.policies import plot_policies
 from ..progress import ProgressFn
 from ..tissue import load_models
@@ -65,11 +65,10 @@ def solve_and_save(
     InputError
         A missing or malformed ``models.json`` or config (naming the file and the key).
     """
+    out = check_output_file(out_path, example="policies.npz",
+                            figures=(Path(out_path).with_suffix(".png"),) if plot else ())
     cfg = config if isinstance(config, SolveConfig) else SolveConfig.load(config)
     zone_models = load_models(models_path)
-    out = Path(out_path)
-    if out.is_dir():
-        raise InputError(f"{out}: --out must be a file such as policies.npz, not a folder")
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UnreachableReferenceWarning)  # reported in the output instead

@@ -9,7 +9,7 @@ from typing import Any
 
 from ..adaptation import LozoResult, TrainConfig, TrainResult, _fit, build_dataset
 from ..adaptation.training import _fit_with_lozo
-from ..errors import InputError
+from ..artifacts import check_output_file
 from ..plots import training as plots
 from ..progress import ProgressFn
 from ..tissue import stiffening_offset_N
@@ -50,9 +50,9 @@ def train_from_file(
         On a bad policies file, an unusable output path or bad settings.
     """
     cfg = config or TrainConfig()
-    out = Path(out_path)
-    if out.is_dir():
-        raise InputError(f"{out}: --out must be a file name such as module.json, not a folder")
+    stem = Path(out_path).with_suffix("")
+    figs = [Path(f"{stem}_train_{kind}.png") for kind in ("loss", "kp", "lozo")] if figures else []
+    out = check_output_file(out_path, example="module.json", figures=figs)
     policy_set = policies if isinstance(policies, PolicySet) else load_policies(policies)
     dataset = build_dataset(policy_set)
     lozo: list[LozoResult] = []
