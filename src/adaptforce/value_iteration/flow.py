@@ -137,12 +137,17 @@ class _TissueFlow:
         h = (x[-1] - x[0]) / (len(x) - 1)
         self.N, self.M = len(x), len(kp)
         self.g = fr - c
-        self.C, self.z, self.large = _flow_coefficients(b[:, None], self.g[:, None], kp[None, :], dt_s)
         # The force error at every node: same expression as TissueModel.force.
         self.e = fr[:, None] - (a[:, None] * np.exp(-b[:, None] * x[None, :]) + c[:, None])
-        self.inv_bh = 1.0 / (b * h)
+        self.C, self.z, self.large, self.inv_bh = self._coefficients(b, kp, dt_s, h)
         self.has_large = bool(self.large.any())
         self._windows: dict[int, tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]] = {}
+
+    def _coefficients(self, b: NDArray[np.float64], kp: NDArray[np.float64], dt_s: float, h: float) -> tuple[
+            NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
+        """The per-(row, input) coefficients C, z, large of the displacement, and 1/(b·h) per row."""
+        C, z, large = _flow_coefficients(b[:, None], self.g[:, None], kp[None, :], dt_s)
+        return C, z, large, 1.0 / (b * h)
 
     def _displacement(
         self, C: NDArray[np.float64], e: NDArray[np.float64], p: NDArray[np.intp],
@@ -201,25 +206,12 @@ class _EulerFlow(_TissueFlow):
     banded Bellman sweep requires), in grid steps ``C·e/h`` with ``C = Kp·dt``.
     """
 
-    def __init__(
-        self, models: Sequence[TissueModel], references_N: Sequence[float], x: NDArray[np.float64],
-        kp: NDArray[np.float64], dt_s: float,
-    ) -> None:
-        a = np.array([m.a for m in models], dtype=float)
-        b = np.array([m.b for m in models], dtype=float)
-        c = np.array([m.c for m in models], dtype=float)
-        fr = np.asarray(references_N, dtype=float)
-        h = (x[-1] - x[0]) / (len(x) - 1)
-        P = fr.size
-        self.N, self.M = len(x), len(kp)
-        self.g = fr - c
-        self.C = np.repeat((kp * dt_s)[None, :], P, axis=0)
-        self.z = np.zeros_like(self.C)
-        self.large = np.zeros(self.C.shape, dtype=bool)
-        self.e = fr[:, None] - (a[:, None] * np.exp(-b[:, None] * x[None, :]) + c[:, None])
-        self.inv_bh = np.full(P, 1.0 / h)
-        self.has_large = False
-        self._windows = {}
+    def _coefficients(self, b: NDArray[np.float64], kp: NDArray[np.float64], dt_s: float, h: float) -> tuple[
+            NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
+        # C = Kp·dt on every row; the displacement is C·e/h (no log, no large-step branch).
+        P = b.size
+        C = np.repeat((kp * dt_s)[None, :], P, axis=0)
+        return C, np.zeros_like(C), np.zeros(C.shape, dtype=bool), np.full(P, 1.0 / h)
 
     def _displacement(
         self, C: NDArray[np.float64], e: NDArray[np.float64], p: NDArray[np.intp],
