@@ -198,37 +198,24 @@ class TunedBaselines:
 
     def params(self, name: str) -> dict[str, float]:
         """The gains of baseline ``name``, as :func:`build_baseline` takes them."""
-        if name == "fixed_pi":
-            return {"kp_m_per_N_s": self.fixed_kp_m_per_N_s, "integral_time_s": self.fixed_integral_time_s}
-        if name == "stiffness_sched":
-            return {"time_constant_s": self.schedule_time_constant_s,
-                    "integral_time_s": self.schedule_integral_time_s}
-        if name == "cap_only":
-            return {"gain_margin": self.cap_gain_margin}
-        if name == "sched_cap":
-            return {"time_constant_s": self.sched_cap_time_constant_s}
-        if name == "smith":
-            return {"margin": self.smith_margin}
-        raise InputError(f"unknown baseline {name!r} (choose from: {', '.join(TUNED_BASELINES)})")
+        return {key: getattr(self, attr) for key, attr in _fields(name).items()
+                if key not in ("score_s", "candidates")}
 
     def score(self, name: str) -> float:
         """The winning worst-press score J [s] of baseline ``name``."""
-        return {"fixed_pi": self.fixed_score_s, "stiffness_sched": self.schedule_score_s,
-                "cap_only": self.cap_score_s, "sched_cap": self.sched_cap_score_s,
-                "smith": self.smith_score_s}[name]
+        return getattr(self, _fields(name)["score_s"])
 
     def candidates(self, name: str) -> tuple[dict[str, float], ...]:
         """Every candidate the search tried for baseline ``name``, with its score."""
-        return {"fixed_pi": self.fixed_candidates, "stiffness_sched": self.schedule_candidates,
-                "cap_only": self.cap_candidates, "sched_cap": self.sched_cap_candidates,
-                "smith": self.smith_candidates}[name]
+        return getattr(self, _fields(name)["candidates"])
 
     def has(self, name: str) -> bool:
         """Whether the gains of baseline ``name`` are known (tuned or read back)."""
         return all(math.isfinite(v) for v in self.params(name).values())
 
 
-# The TunedBaselines fields of each baseline's gains, by the params() key, and of its record.
+# The TunedBaselines field behind each key of a baseline: its gains (the params() keys, in
+# build_baseline's order), its score and its candidates. The one place the names are paired.
 _FIELDS: dict[str, dict[str, str]] = {
     "fixed_pi": {"kp_m_per_N_s": "fixed_kp_m_per_N_s", "integral_time_s": "fixed_integral_time_s",
                  "score_s": "fixed_score_s", "candidates": "fixed_candidates"},
@@ -240,6 +227,13 @@ _FIELDS: dict[str, dict[str, str]] = {
                   "candidates": "sched_cap_candidates"},
     "smith": {"margin": "smith_margin", "score_s": "smith_score_s", "candidates": "smith_candidates"},
 }
+
+
+def _fields(name: str) -> dict[str, str]:
+    try:
+        return _FIELDS[name]
+    except KeyError:
+        raise InputError(f"unknown baseline {name!r} (choose from: {', '.join(TUNED_BASELINES)})") from None
 
 
 def load_tuned_baselines(path: str | Path) -> TunedBaselines:
