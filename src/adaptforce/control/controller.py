@@ -179,6 +179,7 @@ class HybridController:
         kp_state, kp_source = getattr(gain, "kp_state", None), getattr(gain, "kp_source", None)
         self._kp_state = kp_state if callable(kp_state) else None
         self._kp_source = kp_source if callable(kp_source) else None
+        self._needs_prediction = self._predict_error or self._kp_state is not None
         # Hot-path copies of config values (attribute lookups on a frozen dataclass add up).
         self._f0, self._f_floor = cfg.stiffening_offset_N, cfg.f_min_N
         self._z, self._prediction = cfg.stiffness_confidence, cfg.stiffness_prediction
@@ -272,8 +273,8 @@ class HybridController:
         if mode is Mode.REGULATE:
             step = dt_s if dt_s > 0.0 else cfg.period_s
             # On the detector's own law: on stiffening tissue the tangent line f + ŝ·pending
-            # under-predicts (and overshoots) by the curvature.
-            f_pred = predicted_force_N(f, s_hat, pending, self._f0)
+            # under-predicts (and overshoots) by the curvature. Only its readers pay for the exp.
+            f_pred = predicted_force_N(f, s_hat, pending, self._f0) if self._needs_prediction else f
             kp = self._gain(reference_N, f, s_hat, det, pending, f_pred)
             self.regulate_periods += 1
             v = self.pid.step(reference_N, f, kp, step,
