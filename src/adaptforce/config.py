@@ -26,14 +26,22 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
+from .artifacts import check_input_file
 from .errors import InputError
+from .names import check_zone_name, quote
 
 T = TypeVar("T")
+
+#: Largest magnitude of an integer setting: it must fit in 64 bits (TOML integers are unbounded
+#: in Python, and a huge one cannot become a float or a NumPy integer).
+INT_LIMIT = 2**63
 
 
 def param(
@@ -64,8 +72,12 @@ def _bounds_message(meta: Mapping[str, Any]) -> str:
     return " and ".join(parts)
 
 
-def _check_bounds(value: float, meta: Mapping[str, Any]) -> bool:
-    if not math.isfinite(value):
+def _check_bounds(value: float | int, meta: Mapping[str, Any]) -> bool:
+    # An int is compared as an int: float() of a huge one overflows.
+    if isinstance(value, int):
+        if not -INT_LIMIT < value < INT_LIMIT:
+            return False
+    elif not math.isfinite(value):
         return False
     checks = (
         ("gt", lambda v, b: v > b),
@@ -78,6 +90,33 @@ def _check_bounds(value: float, meta: Mapping[str, Any]) -> bool:
 
 def _describe(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
+
+
+def _show(value: Any) -> str:
+    """A TOML value for a one-line message: a huge integer by its size, a string quoted and cut."""
+    if isinstance(value, int) and not isinstance(value, bool) and not -INT_LIMIT < value < INT_LIMIT:
+        return f"an integer of about {int(value.bit_length() * 0.30103) + 1} digits"
+    return quote(value)
+
+
+def join_where(where: str, message: str) -> str:
+    """``where`` and ``message`` as one message, without repeating a part both carry.
+
+    A ``__post_init__`` names its own section (``"[grid] x_max_m = …"``) so that it reads well
+    alone; :func:`from_mapping` prefixes where the table came from (``"solve.toml: [grid]"``).
+    The overlap is said once: ``"solve.toml: [grid] x_max_m = …"``.
+    """
+    where, message = where.strip(), message.strip()
+    if not where:
+        return message
+    if message.startswith(where):
+        return message
+    words = where.split(" ")
+    for i in range(len(words)):
+        tail = " ".join(words[i:])
+        if message.startswith(tail):
+            return " ".join([*words[:i], message]).strip()
+    return f"{where} {message}"
 
 
 def _convert(value: Any, tp: Any, where: str, meta: Mapping[str, Any]) -> Any:
@@ -105,29 +144,30 @@ def _convert(value: Any, tp: Any, where: str, meta: Mapping[str, Any]) -> Any:
         return tuple(_convert(v, elem, f"{where}[{i}]", meta) for i, v in enumerate(value))
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise InputError(f"{where} must be a number, not {value!r}")
-        value = float(value)
+            raise InputError(f"{where} must be a number, not {_show(value)}")
         if not _check_bounds(value, meta):
-            raise InputError(f"{where} = {value!r} is out of range (must be {_bounds_message(meta) or 'finite'})")
-        return value
+            raise InputError(f"{where} = {_show(value)} is out of range (must be {_bounds_message(meta) or 'finite'})")
+        return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise InputError(f"{where} must be an integer, not {value!r}")
-        if not _check_bounds(float(value), meta):
-            raise InputError(f"{where} = {value!r} is out of range (must be {_bounds_message(meta)})")
+            raise InputError(f"{where} must be an integer, not {_show(value)}")
+        if not _check_bounds(value, meta):
+            bounds = _bounds_message(meta)
+            raise InputError(f"{where} = {_show(value)} is out of range (must be "
+                             f"{bounds + ' and ' if bounds else ''}fit in 64 bits)")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise InputError(f"{where} must be true or false, not {value!r}")
+            raise InputError(f"{where} must be true or false, not {_show(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise InputError(f"{where} must be a string, not {value!r}")
+            raise InputError(f"{where} must be a string, not {_show(value)}")
         return value
     if origin is typing.Literal:
         if value not in args:
             choices = ", ".join(repr(a) for a in args)
-            raise InputError(f"{where} = {value!r} is not one of {choices}")
+            raise InputError(f"{where} = {_show(value)} is not one of {choices}")
         return value
     if tp is Any:
         return value
@@ -156,7 +196,7 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], *, where: str = "") -> T
     unknown = [k for k in data if k not in fields]
     if unknown:
         known = ", ".join(sorted(fields))
-        raise InputError(f"{where} unknown key {unknown[0]!r} (known keys: {known})".strip())
+        raise InputError(f"{where} unknown key {quote(unknown[0])} (known keys: {known})".strip())
     kwargs = {}
     for name, f in fields.items():
         if name in data:
@@ -169,19 +209,27 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], *, where: str = "") -> T
     try:
         return cls(**kwargs)
     except InputError as exc:
-        raise InputError(f"{where} {exc}".strip()) from None
+        raise InputError(join_where(where, str(exc))) from None
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file; a missing or malformed file is an :class:`InputError`."""
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: file not found")
+    """Read a TOML file; a missing, unreadable or malformed file is an :class:`InputError`.
+
+    The values are checked where they are used (:func:`from_mapping`): TOML's ``nan`` and
+    ``inf`` and integers beyond 64 bits parse here, and are refused there with the key.
+    """
+    p = check_input_file(path, kind="TOML file", error=InputError)
     try:
         with p.open("rb") as fh:
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{p}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{p}: not valid TOML (not UTF-8 text: {exc.reason} at byte {exc.start})") from None
+    except (ValueError, RecursionError) as exc:  # an integer of more than 4300 digits; absurd nesting
+        raise InputError(f"{p}: not valid TOML ({type(exc).__name__}: {str(exc)[:120]})") from None
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
 
 
 def load_config(cls: type[T], path: str | Path | None) -> T:
@@ -239,6 +287,94 @@ class SensorConfig:
     delay_steps: int = param(1, doc="control periods between the contact force and its reading", ge=0, le=50)
 
 
+#: A tissue law's force at the surface, f(0) = a + c, and over the depth range it was measured
+#: on, stays within ±this [N] (a probe on a person sees tens of newtons; a gel block hundreds).
+MAX_TISSUE_FORCE_N = 1e5
+#: Over any depth range the law is used on (a solver's grid, a simulator's travel), the force
+#: stays within ±this [N], so that squared force errors and their sums stay finite floats.
+NUMERIC_FORCE_LIMIT_N = 1e100
+#: The force rises by at least this over the depth range [N]: a flatter law is no tissue.
+MIN_FORCE_RISE_N = 1e-3
+#: Depth range [m] of a law that gives none (a model written by hand): the solver's default grid.
+DEFAULT_LAW_DEPTH_M = 0.02
+_LAW_POINTS = 201
+
+
+def force_law_problem(
+    a: float,
+    b: float,
+    c: float,
+    depth_max_m: float = DEFAULT_LAW_DEPTH_M,
+    *,
+    depth_min_m: float = 0.0,
+    max_force_N: float = NUMERIC_FORCE_LIMIT_N,
+    min_rise_N: float = MIN_FORCE_RISE_N,
+    prefix: str = "",
+) -> str | None:
+    """What makes ``f(x) = a·exp(−b·x) + c`` [N] no usable tissue law on a depth range, or None.
+
+    Checked on ``[depth_min_m, depth_max_m]`` [m], on a grid of 201 depths: every parameter is
+    finite; the law increases with depth (a·b < 0) and does so in floating point (a tiny ``a``
+    against ``c`` is flat); the force at the surface, ``a + c``, is within
+    ±:data:`MAX_TISSUE_FORCE_N`; ``exp(−b·x)`` does not overflow; the force stays within
+    ±``max_force_N``; it rises by at least ``min_rise_N``. A model that passes gives a
+    value-iteration grid and a simulator finite, meaningful numbers.
+
+    Parameters
+    ----------
+    a, b, c : float
+        The law's parameters [N], [1/m], [N].
+    depth_max_m, depth_min_m : float
+        The depth range [m].
+    max_force_N : float
+        Largest force magnitude allowed on the range [N].
+    min_rise_N : float
+        Smallest rise of the force over the range [N] (0: any strict increase).
+    prefix : str
+        Put before the field names in the message (``"force_model."``).
+
+    Returns
+    -------
+    str or None
+        A reason that starts with the field to fix, such as ``"a = 1e+300: …"``.
+    """
+    params = {"a": a, "b": b, "c": c}
+    for key, v in params.items():
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            return f"{prefix}{key} = {quote(v)} must be a finite number"
+    a, b, c = float(a), float(b), float(c)
+    law = f"(a = {a:g}, b = {b:g}, c = {c:g})"
+    if not a * b < 0:
+        return (f"{prefix}a, {prefix}b: the force must increase with depth (need a·b < 0) {law}")
+    if abs(a + c) > MAX_TISSUE_FORCE_N:
+        key = "c" if abs(c) > abs(a) else "a"
+        return (f"{prefix}{key} = {params[key]:g}: the force at the surface a + c = {a + c:g} N is no tissue "
+                f"force (|f(0)| <= {MAX_TISSUE_FORCE_N:g} N) {law}")
+    lo, hi = float(depth_min_m), float(depth_max_m)
+    span = f"over {lo:g}–{hi:g} m"
+    x = np.linspace(lo, hi, _LAW_POINTS)
+    with np.errstate(over="ignore", invalid="ignore"):
+        e = np.exp(-b * x)
+        f = a * e + c
+    if not np.all(np.isfinite(e)):
+        return f"{prefix}b = {b:g}: exp(−b·x) overflows {span} {law}"
+    if not np.all(np.isfinite(f)):
+        key = "a" if abs(a) >= abs(c) else "c"
+        return f"{prefix}{key} = {params[key]:g}: the force overflows {span} {law}"
+    worst = int(np.argmax(np.abs(f)))
+    if abs(f[worst]) > max_force_N:
+        key = "b" if abs(a) <= max_force_N and abs(c) <= max_force_N else ("a" if abs(a) >= abs(c) else "c")
+        return (f"{prefix}{key} = {params[key]:g}: the force reaches {f[worst]:g} N at {x[worst]:g} m "
+                f"(at most {max_force_N:g} N {span}) {law}")
+    rise = float(f[-1] - f[0])
+    if not rise > 0 or np.any(np.diff(f) <= 0):
+        return (f"{prefix}a = {a:g}: the force does not increase with depth in floating point {span} "
+                f"(a is too small against c) {law}")
+    if rise < min_rise_N:
+        return f"{prefix}a = {a:g}: the force rises by only {rise:g} N {span} (at least {min_rise_N:g} N) {law}"
+    return None
+
+
 @dataclass(frozen=True)
 class ForceModel:
     """Elastic response ``f_e(x) = a·exp(−b·x) + c`` [N] at depth x [m] (b < 0 stiffens)."""
@@ -275,8 +411,7 @@ class ZoneConfig:
     surface_motion: SurfaceMotion = param(default_factory=SurfaceMotion)
 
     def __post_init__(self) -> None:
-        if not self.name or any(ch in self.name for ch in '/\\:*?"<>| '):
-            raise InputError(f"zone name {self.name!r} must be non-empty with no spaces or path characters")
+        check_zone_name(self.name, where="name")
         total = sum(t.g for t in self.relaxation)
         if total >= 1.0:
             raise InputError(f"zone {self.name!r}: relaxation fractions sum to {total:g}; must be < 1")
@@ -382,16 +517,49 @@ class ScenarioConfig:
         dup = {n for n in names if names.count(n) > 1}
         if dup:
             raise InputError(f"duplicate zone name {sorted(dup)[0]!r}")
+        check_case_collisions(names, what="zone names")
+        # The simulator presses at most this deep: the law must be finite and rise there.
+        depth = max(self.safety.max_depth_m, self.indentation.max_depth_m)
+        for i, z in enumerate(self.zones):
+            fm = z.force_model
+            problem = force_law_problem(fm.a, fm.b, fm.c, depth, prefix="force_model.")
+            if problem is not None:
+                raise InputError(f"[[zones]] #{i + 1} (zone {z.name!r}): {problem}")
 
     @property
     def modeled_zones(self) -> tuple[ZoneConfig, ...]:
         return tuple(z for z in self.zones if z.modeled)
 
     def zone(self, name: str) -> ZoneConfig:
+        """The zone called ``name`` (a ``--zone`` value: checked against the zone-name rule first).
+
+        Raises
+        ------
+        InputError
+            If ``name`` breaks the rule or no zone has it.
+        """
+        check_zone_name(name, where="--zone")
         for z in self.zones:
             if z.name == name:
                 return z
         raise InputError(f"no zone named {name!r} (zones: {', '.join(z.name for z in self.zones)})")
+
+
+def check_case_collisions(names: Any, *, what: str = "zone names") -> None:
+    """Refuse names that differ only in case: their files collide on a case-insensitive file system.
+
+    Raises
+    ------
+    InputError
+        Naming both.
+    """
+    seen: dict[str, str] = {}
+    for n in names:
+        key = n.casefold()
+        if key in seen and seen[key] != n:
+            raise InputError(f"{what} {seen[key]!r} and {n!r} differ only in case (their files would be one "
+                             "on a case-insensitive file system)")
+        seen.setdefault(key, n)
 
 
 DEFAULT_SCENARIO_NAME = "default_scenario.toml"
@@ -431,7 +599,7 @@ def load_scenario(path: str | Path | None = None) -> ScenarioConfig:
         known = {f.name: f for f in dataclasses.fields(ScenarioConfig)}
         for key, value in raw.items():
             if key not in known:
-                raise InputError(f"unknown section [{key}] (known: {', '.join(sorted(known))})")
+                raise InputError(f"unknown section [{repr(key)[1:-1][:60]}] (known: {', '.join(sorted(known))})")
             hint = typing.get_type_hints(ScenarioConfig)[key]
             if dataclasses.is_dataclass(hint):
                 if not isinstance(value, Mapping):
@@ -441,7 +609,7 @@ def load_scenario(path: str | Path | None = None) -> ScenarioConfig:
                 sections[key] = dict(value)
         return ScenarioConfig(zones=zone_objs, **sections)
     except InputError as exc:
-        raise InputError(f"{where} {exc}") from None
+        raise InputError(join_where(where, str(exc))) from None
 
 
 def _bad_zone(i: int) -> ZoneConfig:

@@ -18,7 +18,9 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import OptimizeWarning, curve_fit
 
 from .artifacts import read_json, write_json
+from .config import DEFAULT_LAW_DEPTH_M, MAX_TISSUE_FORCE_N, check_case_collisions, force_law_problem
 from .errors import ArtifactError, InputError
+from .names import check_zone_name, quote
 
 
 @dataclass(frozen=True)
@@ -280,6 +282,10 @@ class ZoneModel:
     modeled: bool = True
     metadata: dict[str, object] | None = None
 
+    def __post_init__(self) -> None:
+        # The name becomes file names and artifact keys downstream: the one rule, also from Python.
+        check_zone_name(self.name, where="ZoneModel name")
+
     def to_json(self) -> dict[str, object]:
         d: dict[str, object] = {"name": self.name, "a": self.model.a, "b": self.model.b, "c": self.model.c}
         fit = self.fit
@@ -317,8 +323,8 @@ def _num(entry: dict[str, object], key: str, where: str, *, required: bool = Tru
         if required:
             raise ArtifactError(f"{where}: missing field {key!r}")
         return None
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
-        raise ArtifactError(f"{where}: field {key!r} must be a finite number, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ArtifactError(f"{where}: field {key!r} must be a finite number, got {quote(v)}")
     return float(v)
 
 
@@ -331,9 +337,46 @@ def _count(entry: dict[str, object], key: str, where: str) -> int:
     v = entry.get(key)
     if v is None:
         return 0
-    if isinstance(v, bool) or not isinstance(v, int | float) or not float(v).is_integer() or v < 0:
-        raise ArtifactError(f"{where}: field {key!r} must be a whole number >= 0, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not float(v).is_integer() \
+            or v < 0:
+        raise ArtifactError(f"{where}: field {key!r} must be a whole number >= 0, got {quote(v)}")
     return int(v)
+
+
+#: Deepest ``depth_max_m`` of a model [m]: the indentation CSV's limit too (deeper is millimetres).
+MAX_MODEL_DEPTH_M = 0.5
+
+
+def _depth_range(entry: dict[str, object], where: str) -> tuple[float | None, float | None]:
+    lo = _num(entry, "depth_min_m", where, required=False)
+    hi = _num(entry, "depth_max_m", where, required=False)
+    if lo is not None and not 0.0 <= lo <= MAX_MODEL_DEPTH_M:
+        raise ArtifactError(f"{where}: field 'depth_min_m' = {lo:g} must lie in [0, {MAX_MODEL_DEPTH_M:g}] m")
+    if hi is not None and not 0.0 < hi <= MAX_MODEL_DEPTH_M:
+        raise ArtifactError(f"{where}: field 'depth_max_m' = {hi:g} must lie in (0, {MAX_MODEL_DEPTH_M:g}] m")
+    if lo is not None and hi is not None and not lo < hi:
+        raise ArtifactError(f"{where}: field 'depth_min_m' = {lo:g} must be below depth_max_m = {hi:g}")
+    return lo, hi
+
+
+def check_zone_law(model: TissueModel, depth_max_m: float | None, where: str,
+                   error: type[InputError] = ArtifactError) -> None:
+    """Refuse a tissue law that is no usable tissue on ``[0, depth_max_m]`` [m].
+
+    The checks of :func:`adaptforce.config.force_law_problem`, with the force bounded by
+    :data:`adaptforce.config.MAX_TISSUE_FORCE_N` over the range (default
+    :data:`adaptforce.config.DEFAULT_LAW_DEPTH_M` when the model gives none): a finite, rising,
+    physically sized law, so that value iteration's grid and the simulator are meaningful.
+
+    Raises
+    ------
+    InputError
+        ``error``, naming ``where`` and the field to fix.
+    """
+    hi = DEFAULT_LAW_DEPTH_M if depth_max_m is None or not math.isfinite(depth_max_m) else depth_max_m
+    problem = force_law_problem(model.a, model.b, model.c, hi, max_force_N=MAX_TISSUE_FORCE_N)
+    if problem is not None:
+        raise error(f"{where}: field {problem}")
 
 
 def load_models(path: str | Path) -> list[ZoneModel]:
@@ -353,32 +396,45 @@ def load_models(path: str | Path) -> list[ZoneModel]:
         where = f"{path}: zones[{i}]"
         if not isinstance(entry, dict):
             raise ArtifactError(f"{where}: must be an object")
-        name = entry.get("name")
-        if not isinstance(name, str) or not name:
-            raise ArtifactError(f"{where}: missing or empty 'name'")
+        if entry.get("name") is None:
+            raise ArtifactError(f"{where}: missing field 'name'")
+        name = check_zone_name(entry.get("name"), where=f"{where}.name", error=ArtifactError)
         where = f"{path}: zone {name!r}"
         a, b, c = (_num(entry, k, where) for k in ("a", "b", "c"))
         assert a is not None and b is not None and c is not None
         if not a * b < 0:
             raise ArtifactError(f"{where}: model does not increase with depth (a = {a:g}, b = {b:g})")
+        depth_min, depth_max = _depth_range(entry, where)
+        check_zone_law(TissueModel(a, b, c), depth_max, where)
         fit = None
         if entry.get("rmse_N") is not None:
             # An absent or null statistic is NaN; a real 0.0 (an exact fit) must stay 0.0.
             stat = {k: _num(entry, k, where, required=False) for k in ("a_stderr", "b_stderr", "c_stderr", "r2")}
+            for k in ("a_stderr", "b_stderr", "c_stderr"):
+                if stat[k] is not None and stat[k] < 0:  # type: ignore[operator]
+                    raise ArtifactError(f"{where}: field {k!r} = {stat[k]:g} must be >= 0 (a standard error)")
+            if stat["r2"] is not None and stat["r2"] > 1:  # type: ignore[operator]
+                raise ArtifactError(f"{where}: field 'r2' = {stat['r2']:g} must be <= 1")
+            rmse = _num(entry, "rmse_N", where)
+            if rmse is not None and rmse < 0:
+                raise ArtifactError(f"{where}: field 'rmse_N' = {rmse:g} must be >= 0")
+            if depth_min is None or depth_max is None:
+                missing = "depth_min_m" if depth_min is None else "depth_max_m"
+                raise ArtifactError(f"{where}: missing field {missing!r} (a fitted model gives its depth range)")
             fit = FitResult(
                 model=TissueModel(a, b, c),
                 a_stderr=_or_nan(stat["a_stderr"]),
                 b_stderr=_or_nan(stat["b_stderr"]),
                 c_stderr=_or_nan(stat["c_stderr"]),
-                rmse_N=_or_nan(_num(entry, "rmse_N", where)),
+                rmse_N=_or_nan(rmse),
                 r2=_or_nan(stat["r2"]),
-                depth_min_m=_or_nan(_num(entry, "depth_min_m", where)),
-                depth_max_m=_or_nan(_num(entry, "depth_max_m", where)),
+                depth_min_m=depth_min,
+                depth_max_m=depth_max,
                 n_points=_count(entry, "n_points", where),
             )
         meta = entry.get("metadata") or {}
         if not isinstance(meta, dict):
-            raise ArtifactError(f"{where}: 'metadata' must be an object")
+            raise ArtifactError(f"{where}: field 'metadata' must be an object, got {quote(meta)}")
         modeled = entry.get("modeled", True)
         if not isinstance(modeled, bool):
             raise ArtifactError(f"{where}: field 'modeled' must be true or false, got {modeled!r}")
@@ -394,5 +450,10 @@ def load_models(path: str | Path) -> list[ZoneModel]:
         )
     names = [z.name for z in out]
     if len(set(names)) != len(names):
-        raise ArtifactError(f"{path}: duplicate zone names in models.json")
+        dup = sorted({n for n in names if names.count(n) > 1})[0]
+        raise ArtifactError(f"{path}: duplicate zone name {dup!r} in models.json")
+    try:
+        check_case_collisions(names)
+    except InputError as exc:
+        raise ArtifactError(f"{path}: {exc}") from None
     return out

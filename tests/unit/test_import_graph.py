@@ -22,7 +22,8 @@ SRC = Path(adaptforce.__file__).resolve().parent
 
 # Lowest first. A module's floor is that of its longest matching prefix.
 FLOORS: tuple[tuple[str, ...], ...] = (
-    ("adaptforce", "adaptforce._compat", "adaptforce.errors", "adaptforce.progress"),
+    ("adaptforce", "adaptforce._compat", "adaptforce.budget", "adaptforce.errors", "adaptforce.names",
+     "adaptforce.progress"),
     ("adaptforce.config", "adaptforce.artifacts"),
     ("adaptforce.tissue",),
     ("adaptforce.robots",),

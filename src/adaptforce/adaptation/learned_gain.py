@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 from ..artifacts import read_json, write_json
 from ..control.gains import GainState
 from ..errors import ArtifactError, InputError
+from ..names import quote
 from .checks import _check_array, check_mlp_layers
 
 LEARNED_GAIN_SCHEMA_VERSION = 1
@@ -243,6 +244,21 @@ class LearnedGainPolicy:
         training = d.get("training")
         if not isinstance(training, dict) or not isinstance(training.get("config"), dict):
             raise ArtifactError("training.config: missing (the configuration the policy was trained with)")
+        # What evaluate and the report quote from it (evaluation.json, report.md): typed.
+        for key, whole in (("presses_simulated", True), ("updates", True), ("train_s", False),
+                           ("compile_s", False), ("final_loss", False)):
+            v = training.get(key)
+            if v is None:
+                continue
+            ok = (not isinstance(v, bool) and isinstance(v, int)) if whole else (
+                not isinstance(v, bool) and isinstance(v, int | float))
+            if not ok or (key != "final_loss" and v < 0):
+                kind = "a whole number >= 0" if whole else "a number" if key == "final_loss" else "a number >= 0"
+                raise ArtifactError(f"training.{key}: must be {kind}, got {quote(v)}")
+        for key in ("method", "precision", "jax_version"):
+            v = training.get(key)
+            if v is not None and not isinstance(v, str):
+                raise ArtifactError(f"training.{key}: must be a string, got {quote(v)}")
         evaluation = d.get("evaluation", {})
         if not isinstance(evaluation, dict):
             raise ArtifactError("evaluation: must be a JSON object")

@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..artifacts import read_json, write_json
 from ..errors import ArtifactError
+from ..names import check_zone_name, quote
 from .checks import _check_array, check_mlp_layers
 from .features import FEATURES, N_FEATURES
 from .support import TrainingSupport
@@ -31,6 +32,8 @@ _PY_PATH_MAX_MACS = 128
 # Inputs at or beyond this magnitude (or NaN) are invalid: predict returns NaN. Far beyond any
 # physical force [N] or stiffness [N/m], and small enough that no layer can overflow.
 _MAX_INPUT = 1e100
+#: Largest Kp a module may serve [m/(N·s)]: the solve config's largest candidate gain.
+MAX_KP_M_N_S = 1000.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,10 +92,18 @@ class AdaptationModule:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float | np.floating) or not math.isfinite(v):
                 raise ArtifactError(f"{name} must be a finite number, got {v!r}")
-        if self.kp_scale <= 0:
-            raise ArtifactError(f"kp_scale must be > 0, got {self.kp_scale!r}")
+        if not 0 < self.kp_scale <= MAX_KP_M_N_S:
+            raise ArtifactError(f"kp_scale must be > 0 and <= {MAX_KP_M_N_S:g} m/(N·s) (the RMS of trained gains), "
+                                f"got {self.kp_scale!r}")
         if not 0 <= self.kp_min <= self.kp_max:
             raise ArtifactError(f"Kp range must satisfy 0 <= kp_min <= kp_max, got [{self.kp_min}, {self.kp_max}]")
+        if self.kp_max > MAX_KP_M_N_S:
+            raise ArtifactError(f"kp_max = {self.kp_max:g} m/(N·s) is beyond any solvable gain "
+                                f"(at most {MAX_KP_M_N_S:g})")
+        if np.any(vecs["feature_min"] > vecs["feature_max"]):
+            k = int(np.argmax(vecs["feature_min"] > vecs["feature_max"]))
+            raise ArtifactError(f"feature range of {FEATURES[k][0]}: min {vecs['feature_min'][k]:g} is above "
+                                f"max {vecs['feature_max'][k]:g}")
         set_ = object.__setattr__  # frozen: normalize the stored arrays once
         set_(self, "weights", ws)
         set_(self, "biases", bs)
@@ -105,10 +116,17 @@ class AdaptationModule:
         # (ReLU(s·z) = s·ReLU(z) for s > 0), so that inference is just the layers.
         fw = [w.copy() for w in ws]
         fb = [b.copy() for b in bs]
-        fb[0] = fb[0] - (vecs["feature_mean"] / vecs["feature_std"]) @ fw[0]
-        fw[0] = fw[0] / vecs["feature_std"][:, None]
-        fw[-1] = fw[-1] * self.kp_scale
-        fb[-1] = fb[-1] * self.kp_scale
+        with np.errstate(over="ignore", invalid="ignore"):
+            fb[0] = fb[0] - (vecs["feature_mean"] / vecs["feature_std"]) @ fw[0]
+            fw[0] = fw[0] / vecs["feature_std"][:, None]
+            fw[-1] = fw[-1] * self.kp_scale
+            fb[-1] = fb[-1] * self.kp_scale
+        # Finite inputs, finite weights: the folded ones must be finite too (a tiny feature_std or
+        # a huge kp_scale overflows here, and every prediction would be NaN).
+        for i, (w, b) in enumerate(zip(fw, fb, strict=True)):
+            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
+                cause = "normalization (feature_mean / feature_std)" if i == 0 else "kp_scale"
+                raise ArtifactError(f"layer {i}: folding the {cause} into its weights overflows")
         set_(self, "_folded", tuple(zip(fw, fb, strict=True)))
         # Pure-Python copy for the scalar fast path: per layer, per output unit (bias, weights).
         first = tuple((float(fb[0][j]), *(float(v) for v in fw[0][:, j])) for j in range(fw[0].shape[1]))
@@ -420,9 +438,11 @@ class AdaptationModule:
         for k, v in losses.items():
             if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or v < 0):
                 raise ArtifactError(f"training.final_losses.{k} must be a non-negative number, got {v!r}")
+        _check_training_fields(training)
         evaluation = d.get("evaluation", {})
         if not isinstance(evaluation, dict):
             raise ArtifactError("field 'evaluation' must be a JSON object")
+        _check_evaluation_fields(evaluation)
         # Optional (added later, same schema version): a file without it is served on its box.
         support = TrainingSupport.from_json(d["support"]) if "support" in d else None
         return cls(
@@ -439,6 +459,52 @@ class AdaptationModule:
             evaluation=evaluation,
             support=support,
         )
+
+
+def _check_training_fields(training: dict[str, Any]) -> None:
+    """The fields of ``training`` that other steps read: typed, finite, zone names by the rule."""
+    offset = training.get("tissue_offset_N")
+    if offset is not None and (isinstance(offset, bool) or not isinstance(offset, int | float)
+                               or not 0 < offset < 1e5):
+        raise ArtifactError(f"training.tissue_offset_N must be a number in (0, 1e5) N or null, got {quote(offset)}")
+    source = training.get("source")
+    if source is not None and not isinstance(source, str):
+        raise ArtifactError(f"training.source must be a string, got {quote(source)}")
+    zones = training.get("zones")
+    if zones is not None:
+        if not isinstance(zones, list):
+            raise ArtifactError(f"training.zones must be a list of zone names, got {quote(zones)}")
+        for i, z in enumerate(zones):
+            check_zone_name(z, where=f"training.zones[{i}]", error=ArtifactError)
+    for key in ("n_rows", "epochs_run", "updates_per_epoch", "dead_units"):
+        v = training.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
+            raise ArtifactError(f"training.{key} must be a whole number >= 0, got {quote(v)}")
+    for key in ("train_time_s", "epoch_time_median_s"):
+        v = training.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or v < 0):
+            raise ArtifactError(f"training.{key} must be a number >= 0, got {quote(v)}")
+
+
+def _check_evaluation_fields(evaluation: dict[str, Any]) -> None:
+    """The per-zone rows of ``evaluation`` (and of its leave-one-zone-out part): zone names by the rule."""
+    for part in ("zones", "leave_one_zone_out"):
+        rows = evaluation.get(part)
+        if rows is None:
+            continue
+        if not isinstance(rows, list):
+            raise ArtifactError(f"evaluation.{part} must be a list, got {quote(rows)}")
+        for i, row in enumerate(rows):
+            if not isinstance(row, dict):
+                raise ArtifactError(f"evaluation.{part}[{i}] must be an object, got {quote(row)}")
+            if "zone" in row:
+                check_zone_name(row["zone"], where=f"evaluation.{part}[{i}].zone", error=ArtifactError)
+            train = row.get("train_zones")
+            if train is not None:
+                if not isinstance(train, list):
+                    raise ArtifactError(f"evaluation.{part}[{i}].train_zones must be a list, got {quote(train)}")
+                for k, z in enumerate(train):
+                    check_zone_name(z, where=f"evaluation.{part}[{i}].train_zones[{k}]", error=ArtifactError)
 
 
 def load_module(path: str | Path) -> AdaptationModule:

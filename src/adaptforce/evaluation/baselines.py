@@ -268,6 +268,8 @@ def load_tuned_baselines(path: str | Path) -> TunedBaselines:
     values: dict[str, float] = {}
     for name, fields in _FIELDS.items():
         table = ctl.get(name) or {}
+        if not isinstance(table, dict):
+            raise InputError(f"{p}: controllers.{name} must be an object, not {type(table).__name__}")
         for key, attr in fields.items():
             if key == "candidates":
                 continue

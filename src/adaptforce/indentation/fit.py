@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError
-from ..tissue import FitResult, ZoneModel, average_trials, fit_tissue_model
+from ..tissue import FitResult, ZoneModel, average_trials, check_zone_law, fit_tissue_model
 from .csv_format import IndentationData, read_indentation_csv
 
 __all__ = ["AveragedCurve", "average_indentation", "fit_indentation"]
@@ -47,6 +47,9 @@ def average_indentation(data: IndentationData, *, n_points: int = 200) -> Averag
 def fit_zone_model(data: IndentationData, curve: AveragedCurve) -> ZoneModel:
     """The zone's tissue model fitted to its averaged curve, with the file's metadata."""
     fit: FitResult = fit_tissue_model(curve.depth_m, curve.mean_force_N, source=str(data.path))
+    # What load_models would refuse is refused here, naming the CSV: a fit never writes a
+    # models.json that solve cannot read.
+    check_zone_law(fit.model, fit.depth_max_m, f"{data.path}: the fitted model", error=InputError)
     meta = {k: v for k, v in data.metadata.items() if k not in ("zone", "trials")}
     meta["source"] = data.path.name
     return ZoneModel(name=data.zone, model=fit.model, fit=fit, n_trials=data.n_trials, modeled=True, metadata=meta)

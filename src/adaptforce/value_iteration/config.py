@@ -9,14 +9,15 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..config import ScenarioConfig, load_config, param
+from ..config import ScenarioConfig, force_law_problem, load_config, param
 from ..control.config import ControllerConfig
 from ..errors import InputError
 
@@ -100,6 +101,31 @@ class SolveConfig:
     def load(cls, path: str | Path | None) -> SolveConfig:
         """Read a solve config TOML (None: the defaults)."""
         return load_config(cls, path)
+
+    def check_models(self, zone_models: Sequence[Any]) -> None:
+        """Refuse a tissue model whose law is not finite and rising over this config's depth grid.
+
+        ``models.json`` is checked on the depth range each fit saw; the grid (``[grid] x_min_m``
+        to ``x_max_m``) may reach deeper, where a steep exponential overflows and value
+        iteration's interpolation indices become garbage. Call it before solving.
+
+        Parameters
+        ----------
+        zone_models : sequence of :class:`~adaptforce.tissue.ZoneModel`
+            Each with ``name`` and ``model`` (a, b, c).
+
+        Raises
+        ------
+        InputError
+            Naming the zone, the parameter and the grid keys to change.
+        """
+        g = self.grid
+        for zm in zone_models:
+            m = zm.model
+            problem = force_law_problem(m.a, m.b, m.c, g.x_max_m, depth_min_m=g.x_min_m, min_rise_N=0.0)
+            if problem is not None:
+                raise InputError(f"zone {zm.name!r}: {problem} on the depth grid [grid] x_min_m = {g.x_min_m:g} "
+                                 f"to x_max_m = {g.x_max_m:g} m: a smaller x_max_m keeps the law finite")
 
     @classmethod
     def latency_aware(cls, scenario: ScenarioConfig | None = None, *, base: SolveConfig | None = None,

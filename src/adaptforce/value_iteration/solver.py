@@ -207,6 +207,7 @@ def solve_policies(
         if not (math.isfinite(m.a) and math.isfinite(m.b) and math.isfinite(m.c) and m.a * m.b < 0):
             raise InputError(f"zone {z.name!r}: model must be finite and increase with depth (a·b < 0), "
                              f"got a = {m.a:g}, b = {m.b:g}, c = {m.c:g}")
+    cfg.check_models(zones)  # the grid may reach deeper than the fits did: the law must hold there
     grid, cost, sol = cfg.grid, cfg.cost, cfg.solver
     x, kp = grid.x_grid(), grid.kp_grid()
     refs = np.asarray(sol.references_N, dtype=float)
