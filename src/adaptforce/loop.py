@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._compat import moved_names
-from .artifacts import write_csv
+from .artifacts import check_input_file, write_csv
 from .control.controller import ControlOutput
 from .control.modes import Mode, Transition
 from .errors import ArtifactError, InputError, RobotError
@@ -102,9 +102,7 @@ class ReferenceProfile:
     @classmethod
     def from_csv(cls, path: str | Path) -> ReferenceProfile:
         """Read a ``time_s,reference_N`` CSV (``#`` comment lines allowed; repeat a time for a step)."""
-        p = Path(path)
-        if not p.is_file():
-            raise InputError(f"{p}: reference profile not found")
+        p = check_input_file(path, kind="reference profile", error=InputError)
         times: list[float] = []
         refs: list[float] = []
         header: list[str] | None = None
@@ -112,6 +110,8 @@ class ReferenceProfile:
             lines = p.read_text(encoding="utf-8-sig").splitlines()  # a spreadsheet may write a BOM
         except UnicodeDecodeError:
             raise InputError(f"{p}: not a text CSV file") from None
+        except OSError as exc:
+            raise InputError(f"{p}: cannot read the reference profile ({exc.strerror or exc})") from None
         for n, line in enumerate(lines, start=1):
             s = line.strip()
             if not s or s.startswith("#"):
@@ -266,13 +266,13 @@ class EpisodeLog:
         ArtifactError
             Naming the file and the problem (missing, wrong schema, bad column or value).
         """
-        p = Path(path)
-        if not p.is_file():
-            raise ArtifactError(f"{p}: episode log not found")
+        p = check_input_file(path, kind="episode log", error=ArtifactError)
         try:
             lines = p.read_text(encoding="utf-8").splitlines()
         except UnicodeDecodeError:
             raise ArtifactError(f"{p}: not a text CSV file") from None
+        except OSError as exc:
+            raise ArtifactError(f"{p}: cannot read the episode log ({exc.strerror or exc})") from None
         meta: dict[str, Any] = {}
         transitions: list[Transition] = []
         header: list[str] | None = None
@@ -504,10 +504,8 @@ def run_episode(
                 r = profile.value(t_rel if math.isfinite(t_rel) else 0.0)
                 out = controller.step(obs, r, dt)
                 drain()
-                if out.mode is Mode.STOP:
-                    robot.stop()
-                else:
-                    robot.command_velocity(out.velocity_m_s)
+                # The period's row before its command: a command that fails (a lost link) must
+                # not lose the row of the reading that led to it.
                 t_col.append(t_rel)
                 m_col.append(out.mode.value)
                 r_col.append(r)
@@ -518,8 +516,10 @@ def run_episode(
                 k_col.append(out.kp)
                 v_col.append(out.velocity_m_s if out.mode is not Mode.STOP else 0.0)
                 if out.mode is Mode.STOP:
+                    robot.stop()
                     end_reason = "stop" if not finishing else "duration"
                     break
+                robot.command_velocity(out.velocity_m_s)
                 if t_rel >= duration_s - 1e-9 * period:
                     if not retract_at_end:
                         break

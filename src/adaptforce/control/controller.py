@@ -212,6 +212,7 @@ class HybridController:
         self.detector.reset()
         self.predictor.reset()
         self._last_time: float | None = None
+        self._mode_time_s: float | None = None  # the mode machine's clock (see step)
         self._last_pos = 0.0
         self._last_v = 0.0
         #: REGULATE periods since reset.
@@ -232,7 +233,8 @@ class HybridController:
 
     def finish(self, time_s: float, position_m: float, reason: str = "end of run") -> str | None:
         """Request the end-of-run retract (to the retract height, then STOP)."""
-        r = self.modes.retract(time_s, position_m, "finish", reason)
+        t = self._mode_time_s if self._mode_time_s is not None else time_s
+        r = self.modes.retract(t, position_m, "finish", reason)
         if r is not None:
             self.pid.reset()
         return r
@@ -259,7 +261,14 @@ class HybridController:
             fault_kind, fault_msg = fault.kind, fault.message
         else:
             fault_kind, fault_msg = None, ""
-        reason = modes.update(t, x, f, fault_kind, fault_msg)
+        # The mode machine's deadlines (the retract timeout, the holds) run on a clock that a
+        # rejected reading cannot move: the reading's time while it advances, one nominal period
+        # per call while it is NaN, frozen (stale) or went backwards. Else a timestamp that jumps
+        # back would shorten a retract's timeout and a NaN one would make it never expire.
+        last_t = self._mode_time_s
+        t_modes = t if math.isfinite(t) and (last_t is None or t > last_t) else (last_t or 0.0) + cfg.period_s
+        self._mode_time_s = t_modes
+        reason = modes.update(t_modes, x, f, fault_kind, fault_msg)
         if reason is not None:
             self.pid.reset()
         det = self.detector
@@ -287,7 +296,7 @@ class HybridController:
             v = 0.0
         cmd_fault = self.safety.check_command(v)
         if cmd_fault is not None:
-            r2 = modes.retract(t, x, "fault", f"safety: {cmd_fault.message}")
+            r2 = modes.retract(t_modes, x, "fault", f"safety: {cmd_fault.message}")
             if r2 is not None:
                 reason = r2 if reason is None else f"{reason}; {r2}"
                 self.pid.reset()

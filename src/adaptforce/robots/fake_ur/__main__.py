@@ -17,6 +17,7 @@ from ...config import load_scenario
 from ...errors import InputError
 from ..ur import URConfig
 from .controller import FakeController, FakeURConfig
+from .launch import NonLoopbackHost, check_listen_host
 from .server import FakeURServer, Ports, print_ready
 
 EXAMPLES = """\
@@ -25,6 +26,7 @@ examples:
   python -m adaptforce.robots.fake_ur --scenario examples/ur_scenario.toml --zone upper_arm
   python -m adaptforce.robots.fake_ur --host 127.0.0.2 --netft-port 49152 --summary fake.json
   python -m adaptforce.robots.fake_ur --controller-version 3.15.7   # a CB3 (125 Hz)
+  python -m adaptforce.robots.fake_ur --host 192.168.56.1 --allow-remote  # serve a lab network (take care)
 """
 
 
@@ -58,7 +60,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", type=Path, default=None, help="scenario TOML (default: built-in)")
     p.add_argument("--zone", default=None, help="zone of the scenario under the probe (default: the first)")
     p.add_argument("--seed", type=int, default=0, help="sensor noise and surface motion seed")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on (any 127.x.y.z works on Linux)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="loopback address to listen on (any 127.x.y.z works on Linux, or ::1; a name such as "
+                   "localhost must resolve to loopback); any other address needs --allow-remote")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="serve on a non-loopback --host too (anything on that network can then drive the fake)")
     p.add_argument("--rtde-port", type=int, default=30004)
     p.add_argument("--dashboard-port", type=int, default=29999)
     p.add_argument("--script-port", type=int, default=30003)
@@ -84,6 +90,13 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
                         format="fake_ur %(asctime)s %(message)s")
+    try:
+        warning = check_listen_host(args.host, allow_remote=args.allow_remote)
+    except NonLoopbackHost as exc:
+        print(f"fake_ur: error: {exc}", file=sys.stderr)
+        return 2
+    if warning is not None:
+        print(f"fake_ur: warning: {warning}", file=sys.stderr)
     try:
         scenario = load_scenario(args.scenario)
         zone = scenario.zone(args.zone) if args.zone else scenario.zones[0]

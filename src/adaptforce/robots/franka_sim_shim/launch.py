@@ -1,4 +1,10 @@
-"""Start the franky-sim shim as its own process and wait until it serves (for tests and scripts)."""
+"""Start the franky-sim shim as its own process and wait until it serves (for tests and scripts).
+
+The shim serves loopback only, like the fake UR controller: an explicit ``--host`` goes through
+:func:`~adaptforce.robots.fake_ur.launch.check_listen_host`, and the addresses ``--host auto``
+tries go through :func:`loopback_candidates`; ``--allow-remote`` lets a non-loopback address
+through, with a warning.
+"""
 
 from __future__ import annotations
 
@@ -9,10 +15,48 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..fake_ur.launch import NonLoopbackHost, check_listen_host, loopback_refusal
+
+__all__ = ["READY_PREFIX", "FrankaSimProcess", "NonLoopbackHost", "check_listen_host", "loopback_candidates",
+           "start_franka_sim"]
+
 READY_PREFIX = "franka_sim_shim: listening on "
+
+
+def loopback_candidates(candidates: Iterable[str], *, allow_remote: bool = False,
+                        warn: Callable[[str], None] | None = None) -> Iterator[str]:
+    """The addresses ``--host auto`` tries, each checked as it is tried: loopback only.
+
+    franky-sim binds the first candidate that is free; this passes them on lazily (franky-sim's
+    own list has 16 million), refusing the first one that is not loopback.
+
+    Parameters
+    ----------
+    candidates : iterable of str
+        franky-sim's candidates (``franky_sim.LocalHostnames()``: every 127.x.y.z).
+    allow_remote : bool
+        Let a non-loopback candidate through (``--allow-remote``), calling ``warn`` about it.
+    warn : callable, optional
+        Called with a one-line warning for each non-loopback candidate let through.
+
+    Raises
+    ------
+    NonLoopbackHost
+        When a candidate is not loopback (or does not resolve) and ``allow_remote`` is not set.
+    """
+    for host in candidates:
+        refusal = loopback_refusal(host)
+        if refusal is not None:
+            if not allow_remote:
+                raise NonLoopbackHost(f"--host auto offered {host}, not a loopback address (127.0.0.0/8 or ::1); "
+                                      "refusing to serve it (pass --allow-remote if you mean to serve the network)")
+            if warn is not None:
+                warn(f"--host auto offered {host}, not a loopback address: trying it because of --allow-remote")
+        yield host
 
 
 @dataclass
@@ -52,6 +96,7 @@ def start_franka_sim(
     host: str = "auto",
     seed: int = 0,
     timeout_s: float = 120.0,
+    allow_remote: bool = False,
 ) -> FrankaSimProcess:
     """Run ``python -m adaptforce.robots.franka_sim_shim`` and wait for its "listening" line.
 
@@ -65,6 +110,8 @@ def start_franka_sim(
         Sensor-noise and surface-phase seed.
     timeout_s
         Wall-clock time to wait for the server to come up (MuJoCo and pinocchio load slowly).
+    allow_remote
+        Pass ``--allow-remote``: needed to serve on a ``host`` that is not loopback.
 
     Raises
     ------
@@ -76,6 +123,8 @@ def start_franka_sim(
         cmd += ["--scenario", str(scenario)]
     if zone is not None:
         cmd += ["--zone", zone]
+    if allow_remote:
+        cmd.append("--allow-remote")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     lines: queue.Queue[str | None] = queue.Queue()
