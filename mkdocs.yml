@@ -75,6 +75,7 @@ nav:
       - Evaluate and report: evaluate.md
       - Real arms: robots.md
       - Safety: safety.md
+      - Bad input, Ctrl-C and large jobs: errors.md
   - Reference:
       - File formats: formats.md
       - Design: DESIGN.md

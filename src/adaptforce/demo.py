@@ -32,8 +32,9 @@ from pathlib import Path
 from typing import Any
 
 from .adaptation import ClosedLoopConfig, TrainConfig, load_module
-from .artifacts import write_json
+from .artifacts import check_output_dir, write_json
 from .config import ScenarioConfig, from_mapping, load_scenario
+from .errors import Interrupted
 from .evaluation import QUICK_TUNING, TuningConfig
 from .evaluation.grid import with_tissue_offset
 from .indentation import collect_indentation
@@ -172,12 +173,36 @@ def run_demo(
     DemoResult
     """
     cfg = settings or (QUICK if quick else FULL)
-    report = progress or no_progress
-    step_cb = on_step or (lambda i, name: None)
     scen = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_dir(out_dir, what="demo's artifacts, figures and report")
     times: dict[str, float] = {}
+    try:
+        return _run_steps(out, cfg, scen, scenario, scenario_name, progress or no_progress,
+                          on_step or (lambda i, name: None), times)
+    except (KeyboardInterrupt, Interrupted) as stop:
+        raise Interrupted(_keep_partial(out, cfg, scenario, scenario_name, times, stop)) from None
+
+
+def _keep_partial(out: Path, cfg: DemoSettings, scenario: ScenarioConfig | str | Path | None,
+                  scenario_name: str | None, times: dict[str, float], stop: BaseException) -> str:
+    """Record an interrupted demo in ``demo.json`` (marked partial); return what was kept, in a line."""
+    done = [s for s in STEPS if s in times]
+    stopped_in = STEPS[len(done)] if len(done) < len(STEPS) else STEPS[-1]
+    write_json(out / "demo.json", {
+        "schema_version": 1, "quick": cfg == QUICK, "settings": dataclasses.asdict(cfg),
+        "step_times_s": times, "scenario": evaluation_name(scenario, scenario_name),
+        "partial": {"steps_done": done, "stopped_in": stopped_in},
+    })
+    kept = (f"kept the files of the finished steps ({', '.join(done)}) in {out}" if done
+            else f"no step had finished in {out}")
+    inner = f" ({stop})" if isinstance(stop, Interrupted) else ""
+    return f"demo stopped in step {stopped_in}{inner}; {kept}, and demo.json marked partial"
+
+
+def _run_steps(out: Path, cfg: DemoSettings, scen: ScenarioConfig, scenario: ScenarioConfig | str | Path | None,
+               scenario_name: str | None, report: ProgressFn, step_cb: StepFn,
+               times: dict[str, float]) -> DemoResult:
+    """The steps of :func:`run_demo`, each timed into ``times`` when it has finished."""
 
     def step(i: int) -> float:
         step_cb(i, STEPS[i])
@@ -208,7 +233,11 @@ def run_demo(
     with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
         runs = [pool.submit(train_from_file, src, dst, train_cfg, progress=shared.part(i))
                 for i, (src, dst) in enumerate(jobs)]
-        paths = [r.result().module_path for r in runs]
+        try:
+            paths = [r.result().module_path for r in runs]
+        except KeyboardInterrupt:
+            shared.stop.set()  # the trainings end at their next progress report, not after all epochs
+            raise
     paper_path = paths[0]
     module_path = paths[-1]
     times["train"] = time.perf_counter() - t
@@ -248,9 +277,12 @@ class _SharedProgress:
         self._done = [0] * n
         self._total = [0] * n
         self._lock = threading.Lock()
+        self.stop = threading.Event()
 
     def part(self, i: int) -> ProgressFn:
         def update(done: int, total: int, message: str) -> None:
+            if self.stop.is_set():  # the main thread was interrupted: end this job here
+                raise KeyboardInterrupt
             with self._lock:
                 self._done[i], self._total[i] = done, total
                 self._report(sum(self._done), sum(self._total), message)

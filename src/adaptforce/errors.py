@@ -28,3 +28,27 @@ class RobotError(AdaptforceError):
 
 class ProtocolViolation(AdaptforceError):
     """A robot backend does not honour the robot protocol (raised by the protocol checker)."""
+
+
+class OutputError(AdaptforceError):
+    """An output file could not be written (folder gone, disk full, permissions changed).
+
+    Attributes
+    ----------
+    path : str
+        Where the file should have gone.
+    rescued : str or None
+        Where its content was kept instead, or None when no place could take it.
+    """
+
+    def __init__(self, message: str, *, path: str, rescued: str | None) -> None:
+        super().__init__(message)
+        self.path = path
+        self.rescued = rescued
+
+
+class Interrupted(AdaptforceError):
+    """The user stopped a command (Ctrl-C); the message says what of the finished work was kept.
+
+    The CLI prints it as one line and exits with status 130, as for SIGINT.
+    """

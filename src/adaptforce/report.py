@@ -6,20 +6,34 @@ the PNG figures under ``figures/``) and writes ``report.md`` beside them. It nee
 computation, so ``adaptforce report DIR`` regenerates the report in a moment, for example
 after a figure was redrawn. Sections whose artifacts are missing are left out; every PNG found
 is embedded, the ones it does not recognise under "Other figures".
+
+Every JSON file it reads is validated first (strict JSON, the types of the fields the report
+uses, zone names by the rule): a corrupt or mistyped file is an
+:class:`~adaptforce.errors.ArtifactError` naming the file and the field, never a report built
+on it. Every string from a file (zone, scenario and controller names, descriptions, figure
+names) is escaped for Markdown and HTML (:func:`md_text`), so that a ``|`` or ``<script>`` in
+one cannot break a table or inject markup.
 """
 
 from __future__ import annotations
 
-import json
+import dataclasses
+import html
 import math
+import re
+import typing
+import unicodedata
+import urllib.parse
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from .artifacts import write_text
-from .errors import InputError
+from .artifacts import read_json, write_text
+from .errors import ArtifactError, InputError
 from .evaluation import SummaryRow, headline
 from .evaluation.summary import HEADLINE_MARKER
+from .names import check_zone_name, quote
+from .tissue import ZoneModel, load_models
 
 REPORT_NAME = "report.md"
 
@@ -69,17 +83,222 @@ _FIGURE_SECTIONS: tuple[tuple[str, tuple[str, ...], str], ...] = (
 )
 
 
+# -- Markdown escaping ---------------------------------------------------------------------
+
+# Characters with a meaning in Markdown (CommonMark, GFM tables) anywhere in a line.
+_MD_SPECIAL = re.compile(r"([\\`*\[\]|~!])")
+# An underscore opens or closes emphasis unless it sits between two letters or digits.
+_MD_UNDERSCORE = re.compile(r"(?<![A-Za-z0-9])_|_(?![A-Za-z0-9])")
+
+
+def md_text(value: Any) -> str:
+    """``value`` as text that Markdown and HTML show as it is, on one line, safe in a table cell.
+
+    Control, format and line-separator characters (Unicode categories Cc, Cf, Zl, Zp: line
+    breaks, bidirectional overrides) are shown as ``\\uXXXX``; ``&``, ``<`` and ``>`` become
+    HTML entities; Markdown's special characters (``\\ ` * [ ] | ~ !`` and an underscore
+    that could start emphasis) are backslash-escaped. Ordinary names such as ``forearm_volar``
+    are unchanged.
+
+    Parameters
+    ----------
+    value : object
+        A string, or anything (shown by ``str``).
+
+    Returns
+    -------
+    str
+    """
+    text = "".join(f"\\u{ord(ch):04x}" if unicodedata.category(ch) in ("Cc", "Cf", "Zl", "Zp") else ch
+                   for ch in str(value))
+    text = html.escape(text, quote=False)
+    text = _MD_SPECIAL.sub(r"\\\1", text)
+    return _MD_UNDERSCORE.sub(r"\\_", text)
+
+
+def _md_value(value: Any) -> str:
+    """A value from a file for the report: a number or an array of numbers as Python prints it
+    (nothing in it to escape), anything else through :func:`md_text`."""
+    def number(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool)
+
+    if number(value) or (isinstance(value, list) and all(number(v) for v in value)):
+        return str(value)
+    return md_text(value)
+
+
+def _md_link(rel: str) -> str:
+    """A relative path as a Markdown link target: percent-encoded outside ``A-Za-z0-9/._-~``."""
+    return urllib.parse.quote(rel, safe="/._-~")
+
+
 def _rel(path: Path, root: Path) -> str:
     return path.relative_to(root).as_posix()
 
 
-def _load_json(path: Path) -> Any | None:
-    if not path.is_file():
+# -- reading the folder's files, validated --------------------------------------------------
+
+
+def _read(root: Path, name: str, *, schema: bool = True) -> Any | None:
+    """``root/name`` parsed (strict JSON, ``schema_version`` 1 if ``schema``), or None if absent."""
+    p = root / name
+    if not p.exists():
         return None
+    return read_json(p, schema_version=1 if schema else None, kind=name)
+
+
+def _read_text(path: Path) -> str:
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ArtifactError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except OSError as exc:
+        raise ArtifactError(f"{path}: cannot read ({exc.strerror or exc})") from None
+
+
+def _json_kind(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int | float):
+        return "a number"
+    if isinstance(value, str):
+        return "a string"
+    return "an array" if isinstance(value, list) else "an object" if isinstance(value, dict) else "a value"
+
+
+def _field(obj: Mapping[str, Any], key: str, kind: str, where: str, *, required: bool = False) -> Any:
+    """``obj[key]`` checked against ``kind``: ``str``, ``zone`` (a zone name), ``bool``, ``int``
+    (a whole number >= 0), ``num`` (a number), ``obj``, ``list``, ``nums`` (an array of numbers),
+    ``ints`` (an array of whole numbers); a trailing ``?`` allows null. Absent: None, unless
+    ``required``."""
+    if key not in obj:
+        if required:
+            raise ArtifactError(f"{where}: missing field {key!r}")
         return None
+    v = obj[key]
+    nullable = kind.endswith("?")
+    base = kind.rstrip("?")
+    if v is None:
+        if nullable:
+            return None
+        raise ArtifactError(f"{where}.{key}: must not be null")
+    ok = {
+        "str": lambda: isinstance(v, str),
+        "zone": lambda: isinstance(v, str),
+        "bool": lambda: isinstance(v, bool),
+        "int": lambda: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+        "num": lambda: isinstance(v, int | float) and not isinstance(v, bool),
+        "obj": lambda: isinstance(v, dict),
+        "list": lambda: isinstance(v, list),
+        "nums": lambda: isinstance(v, list) and all(isinstance(e, int | float) and not isinstance(e, bool)
+                                                    for e in v),
+        "ints": lambda: isinstance(v, list) and all(isinstance(e, int) and not isinstance(e, bool) for e in v),
+    }[base]()
+    if not ok:
+        want = {"str": "a string", "zone": "a zone name", "bool": "true or false", "int": "a whole number >= 0",
+                "num": "a number", "obj": "an object", "list": "an array", "nums": "an array of numbers",
+                "ints": "an array of whole numbers"}[base]
+        raise ArtifactError(f"{where}.{key}: must be {want}{' or null' if nullable else ''}, "
+                            f"not {_json_kind(v)} {quote(v, 30)}")
+    if base == "zone":
+        check_zone_name(v, where=f"{where}.{key}", error=ArtifactError)
+    return v
+
+
+def _check_evaluation(data: Any, p: Path) -> dict[str, Any]:
+    """``evaluation.json``: the fields the report reads, typed."""
+    w = str(p)
+    _field(data, "backend", "str?", w)
+    scen = _field(data, "scenario", "obj?", w)
+    if scen is not None:
+        ws = f"{w}: scenario"
+        for key, kind in (("name", "str?"), ("n_zones", "int?"), ("n_modeled", "int?"), ("references_N", "nums?"),
+                          ("seeds", "ints?"), ("duration_s", "num?"), ("noise_std_N", "num?"),
+                          ("command_delay_steps", "int?"), ("tracking_time_constant_s", "num?"),
+                          ("zones", "list?")):
+            _field(scen, key, kind, ws)
+        for i, z in enumerate(scen.get("zones") or []):
+            if not isinstance(z, dict):
+                raise ArtifactError(f"{ws}.zones[{i}]: must be an object, not {_json_kind(z)}")
+            _field(z, "name", "zone", f"{ws}.zones[{i}]", required=True)
+            _field(z, "modeled", "bool?", f"{ws}.zones[{i}]")
+    metrics = _field(data, "metrics", "obj?", w)
+    if metrics is not None:
+        source = _field(metrics, "force_source", "str?", f"{w}: metrics")
+        if source is not None and source not in ("true", "measured"):
+            raise ArtifactError(f"{w}: metrics.force_source: must be 'true' or 'measured', not {quote(source)}")
+    ctrl = _field(data, "controllers", "obj?", w)
+    for name, v in (ctrl or {}).items():
+        if not isinstance(v, dict):
+            raise ArtifactError(f"{w}: controllers.{quote(name)}: must be an object, not {_json_kind(v)}")
+        _field(v, "description", "str?", f"{w}: controllers.{name}")
+    tuning = _field(data, "tuning", "obj?", w)
+    if tuning is not None:
+        for key, kind in (("tuning_presses", "int?"), ("seeds", "ints?"), ("overshoot_weight_s_per_N", "num?"),
+                          ("retract_penalty_s", "num?")):
+            _field(tuning, key, kind, f"{w}: tuning")
+    return data
+
+
+def _check_demo(data: Any, p: Path) -> dict[str, Any]:
+    w = str(p)
+    _field(data, "quick", "bool?", w)
+    times = _field(data, "step_times_s", "obj?", w)
+    for k in times or {}:
+        _field(times, k, "num", f"{w}: step_times_s")
+    return data
+
+
+_SUMMARY_KINDS = {float: "num", int: "int", str: "str", float | None: "num?"}
+
+
+def _check_summary(data: Any, p: Path) -> list[SummaryRow] | None:
+    """``summary.json``'s rows as :class:`SummaryRow` (None without rows), every field typed."""
+    w = str(p)
+    rows = _field(data, "rows", "list?", w)
+    if rows is None:
+        return None
+    hints = typing.get_type_hints(SummaryRow)
+    fields = {f.name: f for f in dataclasses.fields(SummaryRow)}
+    out = []
+    for i, row in enumerate(rows):
+        wr = f"{w}: rows[{i}]"
+        if not isinstance(row, dict):
+            raise ArtifactError(f"{wr}: must be an object, not {_json_kind(row)}")
+        unknown = [k for k in row if k not in fields]
+        if unknown:
+            raise ArtifactError(f"{wr}: unknown field {quote(unknown[0])}")
+        for name, f in fields.items():
+            required = f.default is dataclasses.MISSING
+            _field(row, name, _SUMMARY_KINDS.get(hints[name], "num?"), wr, required=required)
+        out.append(SummaryRow(**row))
+    return out
+
+
+_METRIC_KINDS = {
+    "controller": "str", "zone": "zone", "modeled": "bool", "reference_N": "num", "seed": "int",
+    "contact_time_s": "num?", "settling_time_s": "num?", "overshoot_N": "num?", "steady_state_rmse_N": "num?",
+    "peak_force_N": "num?", "retract_count": "int", "settled": "bool", "force_source": "str",
+    "t_lb_s": "num?", "settle_over_t_lb": "num?", "regulate_periods": "int", "cap_periods": "int",
+    "floor_periods": "int", "clip_periods": "int",
+}
+
+
+def _check_metrics(data: Any, p: Path) -> None:
+    """``metrics.json``: a list of records whose fields have their documented types."""
+    if not isinstance(data, list):
+        raise ArtifactError(f"{p}: metrics.json must be a JSON array of records, not {_json_kind(data)}")
+    for i, rec in enumerate(data):
+        wr = f"{p}: [{i}]"
+        if not isinstance(rec, dict):
+            raise ArtifactError(f"{wr}: a record must be an object, not {_json_kind(rec)}")
+        for key, kind in _METRIC_KINDS.items():
+            _field(rec, key, kind, wr, required=key in ("controller", "zone"))
+
+
+# -- the report's parts -----------------------------------------------------------------------
 
 
 def _num(v: Any, fmt: str) -> str:
@@ -88,23 +307,20 @@ def _num(v: Any, fmt: str) -> str:
     return format(v, fmt)
 
 
-def _models_table(models: Any) -> str:
-    zones = models.get("zones") if isinstance(models, dict) else None
-    if not isinstance(zones, list) or not zones:
+def _models_table(models: Sequence[ZoneModel]) -> str:
+    if not models:
         return ""
     lines = [
         "| zone | a [N] | b [1/m] | c [N] | RMSE [N] | R² | depth range [mm] | trials |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for z in zones:
-        if not isinstance(z, dict):
-            continue
-        lo, hi = z.get("depth_min_m"), z.get("depth_max_m")
-        rng = f"{lo * 1e3:.1f}–{hi * 1e3:.1f}" if isinstance(lo, int | float) and isinstance(hi, int | float) else "–"
+    for z in models:
+        fit = z.fit
+        rng = f"{fit.depth_min_m * 1e3:.1f}–{fit.depth_max_m * 1e3:.1f}" if fit is not None else "–"
         lines.append(
-            f"| {z.get('name', '?')} | {_num(z.get('a'), '.4g')} | {_num(z.get('b'), '.4g')} "
-            f"| {_num(z.get('c'), '.4g')} | {_num(z.get('rmse_N'), '.3f')} | {_num(z.get('r2'), '.4f')} "
-            f"| {rng} | {z.get('n_trials', '–')} |"
+            f"| {md_text(z.name)} | {_num(z.model.a, '.4g')} | {_num(z.model.b, '.4g')} "
+            f"| {_num(z.model.c, '.4g')} | {_num(fit.rmse_N if fit else None, '.3f')} "
+            f"| {_num(fit.r2 if fit else None, '.4f')} | {rng} | {z.n_trials if z.n_trials else '–'} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -112,8 +328,8 @@ def _models_table(models: Any) -> str:
 def _caption(path: Path) -> str:
     stem = path.stem
     if stem.startswith("fig9_"):
-        return f"Fig. 9: {stem[5:]}"
-    return stem.replace("_", " ")
+        return md_text(f"Fig. 9: {stem[5:]}")
+    return md_text(stem.replace("_", " "))
 
 
 def _figure_block(paths: Sequence[Path], root: Path, notes: Mapping[str, str] | None = None) -> list[str]:
@@ -122,7 +338,7 @@ def _figure_block(paths: Sequence[Path], root: Path, notes: Mapping[str, str] | 
         note = (notes or {}).get(p.stem)
         if note:
             out += [note, ""]
-        out += [f"![{_caption(p)}]({_rel(p, root)})", ""]
+        out += [f"![{_caption(p)}]({_md_link(_rel(p, root))})", ""]
     return out
 
 
@@ -142,6 +358,21 @@ def _classify(figures: Sequence[Path]) -> tuple[dict[str, list[Path]], list[Path
         else:
             other.append(p)
     return by_section, other
+
+
+def _partial_banner(demo: Any, evaluation: Any) -> list[str]:
+    """The lines that say a demo or an evaluation was interrupted (Ctrl-C), and how far it got."""
+    out: list[str] = []
+    part = demo.get("partial") if isinstance(demo, dict) else None
+    if isinstance(part, dict):
+        done = part.get("steps_done") or []
+        out.append(f"**Partial:** the demo was interrupted in step {md_text(str(part.get('stopped_in', '?')))}; "
+                   f"the finished steps: {', '.join(md_text(str(s)) for s in done) or 'none'}.")
+    part = evaluation.get("partial") if isinstance(evaluation, dict) else None
+    if isinstance(part, dict):
+        out.append(f"**Partial:** the evaluation was interrupted after {_md_value(part.get('presses_done', '?'))} of "
+                   f"{_md_value(part.get('presses_planned', '?'))} presses; its tables cover those only.")
+    return [*out, ""] if out else []
 
 
 def write_report(run_dir: str | Path) -> Path:
@@ -165,37 +396,55 @@ def write_report(run_dir: str | Path) -> Path:
     root = Path(run_dir)
     if not root.is_dir():
         raise InputError(f"{root}: not a folder (expected the output folder of demo or evaluate)")
-    figures = sorted({p for p in root.rglob("*.png") if not p.name.startswith(".")})
-    models = _load_json(root / "models.json")
-    evaluation = _load_json(root / "evaluation.json")
+    figures = sorted({p for p in root.rglob("*.png") if not p.name.startswith(".") and p.is_file()})
+    # Every file is read (and validated) before anything is written: a bad one is named.
+    models = load_models(root / "models.json") if (root / "models.json").exists() else None
+    evaluation = _read(root, "evaluation.json")
+    if evaluation is not None:
+        _check_evaluation(evaluation, root / "evaluation.json")
+    demo = _read(root, "demo.json")
+    if demo is not None:
+        _check_demo(demo, root / "demo.json")
+    summary_rows = None
+    summary = _read(root, "summary.json")
+    if summary is not None:
+        summary_rows = _check_summary(summary, root / "summary.json")
+    metrics = _read(root, "metrics.json", schema=False)
+    if metrics is not None:
+        _check_metrics(metrics, root / "metrics.json")
     summary_md = root / "summary.md"
-    if not figures and models is None and evaluation is None and not summary_md.is_file():
+    if not figures and models is None and evaluation is None and metrics is None and not summary_md.is_file():
         raise InputError(f"{root}: nothing to report (no figures, models.json, metrics.json or summary.md)")
 
     lines: list[str] = ["# adaptforce report", ""]
-    demo = _load_json(root / "demo.json")
+    lines += _partial_banner(demo, evaluation)
     if isinstance(demo, dict):
         kind = ("the quick demo (`adaptforce demo --quick`: fewer trials, coarse value-iteration grid, "
                 "2 references × 1 seed; run without --quick for the full experiment)" if demo.get("quick")
                 else "the full demo (`adaptforce demo`)")
-        times = demo.get("step_times_s") if isinstance(demo.get("step_times_s"), dict) else {}
+        times = demo.get("step_times_s") or {}
         total = sum(v for v in times.values() if isinstance(v, int | float))
         lines += [f"This folder is {kind}; it took {total:.0f} s "
-                  f"({', '.join(f'{k} {v:.1f} s' for k, v in times.items())}).", ""]
+                  f"({', '.join(f'{md_text(k)} {v:.1f} s' for k, v in times.items())}).", ""]
     if isinstance(evaluation, dict):
-        scen = evaluation.get("scenario", {})
+        scen = evaluation.get("scenario") or {}
+
+        def val(key: str) -> str:
+            return _md_value(scen.get(key, "?"))
+
         lines += [
-            f"Scenario: **{scen.get('name', '?')}** — {scen.get('n_zones', '?')} zones "
-            f"({scen.get('n_modeled', '?')} modeled), references {scen.get('references_N', '?')} N, "
-            f"seeds {scen.get('seeds', '?')}, {scen.get('duration_s', '?')} s per press; "
-            f"sensor noise σ = {scen.get('noise_std_N', '?')} N, {scen.get('command_delay_steps', '?')} period(s) "
-            f"of command delay, {scen.get('tracking_time_constant_s', '?')} s tracking lag.",
+            f"Scenario: **{val('name')}** — {val('n_zones')} zones "
+            f"({val('n_modeled')} modeled), references {val('references_N')} N, "
+            f"seeds {val('seeds')}, {val('duration_s')} s per press; "
+            f"sensor noise σ = {val('noise_std_N')} N, {val('command_delay_steps')} period(s) "
+            f"of command delay, {val('tracking_time_constant_s')} s tracking lag.",
             "",
         ]
     measured = isinstance(evaluation, dict) and (evaluation.get("metrics") or {}).get("force_source") == "measured"
     force_text = (
         f"Every metric, and every force in the figures, is the **MEASURED** force of the "
-        f"{evaluation.get('backend', 'real')} arm (sensor noise included): the true contact force of a real arm "
+        f"{md_text(evaluation.get('backend') or 'real')} arm (sensor noise included): the true contact force of a "
+        "real arm "
         "is unknown." if measured else
         "Every metric is computed on the **true** contact force of the simulator (what the person "
         "feels), not on the noisy measurement."
@@ -207,10 +456,10 @@ def write_report(run_dir: str | Path) -> Path:
         "",
     ]
 
-    headline_lines = _headline_lines(root) if (root / "goals.md").is_file() else []
+    headline_lines = headline(summary_rows) if summary_rows and (root / "goals.md").is_file() else []
     lines += _glance(root, headline_lines)
     by_section, other = _classify(figures)
-    order = list(evaluation.get("controllers", {})) if isinstance(evaluation, dict) else []
+    order = list(evaluation.get("controllers") or {}) if isinstance(evaluation, dict) else []
     for title in by_section:
         by_section[title].sort(key=lambda p: _figure_rank(p, order))
     for title, _, explanation in _FIGURE_SECTIONS:
@@ -242,7 +491,8 @@ def _fig9_notes(evaluation: Any) -> dict[str, str]:
     ctrl = evaluation.get("controllers") if isinstance(evaluation, dict) else None
     if not isinstance(ctrl, dict):
         return {}
-    return {f"fig9_{k}": f"**{k}**: {v.get('description', '')}." for k, v in ctrl.items() if isinstance(v, dict)}
+    return {f"fig9_{k}": f"**{md_text(k)}**: {md_text(v.get('description') or '')}." for k, v in ctrl.items()
+            if isinstance(v, dict)}
 
 
 def _figure_rank(path: Path, controllers: Sequence[str]) -> tuple[int, str]:
@@ -257,18 +507,6 @@ def _figure_rank(path: Path, controllers: Sequence[str]) -> tuple[int, str]:
     return (len(controllers) + (0 if "overlay" in stem else 1), stem)
 
 
-def _headline_lines(root: Path) -> list[str]:
-    """The headline comparisons from ``summary.json`` (none if it is missing or unreadable)."""
-    summary = _load_json(root / "summary.json")
-    if not (isinstance(summary, dict) and isinstance(summary.get("rows"), list)):
-        return []
-    try:
-        rows = [SummaryRow(**r) for r in summary["rows"]]
-    except TypeError:
-        return []
-    return headline(rows)
-
-
 def _glance(root: Path, headline_lines: Sequence[str]) -> list[str]:
     """The answer first: the goal table and the headline comparisons."""
     goals = root / "goals.md"
@@ -278,7 +516,7 @@ def _glance(root: Path, headline_lines: Sequence[str]) -> list[str]:
            "The issue's goals on every press of this run (settling median ≤ 0.5 s and worst ≤ 1 s, "
            "overshoot ≤ 1 N, steady-state RMS ≤ 0.3 N, no RETRACT; **all** is over these five), then "
            "informative limits outside **all**:", "",
-           goals.read_text(encoding="utf-8").strip(), "",
+           _read_text(goals).strip(), "",
            "**settle/t_lb** is the settling time over the physical limit t_lb, the time from contact to the "
            "band at the arm's full speed on the zone's elastic law, so 1 is as fast as the arm allows "
            "(n/a on a real arm, whose tissue law is unknown). **overridden** is the share of REGULATE "
@@ -295,7 +533,7 @@ def _params_text(params: dict[str, Any]) -> str:
     shown = {k: v for k, v in params.items() if k != "description" and not k.endswith("score_s")}
     if not shown:
         return ""
-    return " (" + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
+    return " (" + ", ".join(f"{md_text(k)} = {v:.4g}" if isinstance(v, float) else f"{md_text(k)} = {_md_value(v)}"
                             for k, v in shown.items()) + ")"
 
 
@@ -305,20 +543,20 @@ def _comparison_text(root: Path, evaluation: Any, *, headline_shown: bool = Fals
         desc = evaluation.get("controllers", {})
         if isinstance(desc, dict) and desc:
             out += ["The controllers (all run on the same trials, same seeds):", ""]
-            out += [f"- **{k}**: {v.get('description', '')}{_params_text(v)}" if isinstance(v, dict)
-                    else f"- **{k}**: {v}" for k, v in desc.items()]
+            out += [f"- **{md_text(k)}**: {md_text(v.get('description') or '')}{_params_text(v)}"
+                    if isinstance(v, dict) else f"- **{md_text(k)}**: {md_text(v)}" for k, v in desc.items()]
             tuning = evaluation.get("tuning")
             if isinstance(tuning, dict) and tuning.get("tuning_presses"):
                 out += ["", f"The two baselines were tuned by grid search on the modeled zones at the smallest "
                         f"and largest reference ({tuning['tuning_presses']} presses on tuning seeds "
-                        f"{tuning.get('seeds')}, not the test seeds), minimizing the worst press's settling "
-                        f"time + {tuning.get('overshoot_weight_s_per_N')} s per N of overshoot + "
-                        f"{tuning.get('retract_penalty_s')} s per retract (all candidates and scores are in "
+                        f"{_md_value(tuning.get('seeds'))}, not the test seeds), minimizing the worst press's settling "
+                        f"time + {_md_value(tuning.get('overshoot_weight_s_per_N'))} s per N of overshoot + "
+                        f"{_md_value(tuning.get('retract_penalty_s'))} s per retract (all candidates and scores are in "
                         f"`evaluation.json`)."]
             out += [""]
     summary_md = root / "summary.md"
     if summary_md.is_file():
-        text = summary_md.read_text(encoding="utf-8")
+        text = _read_text(summary_md)
         if headline_shown:  # already at the top of the report
             text = text.split(HEADLINE_MARKER, 1)[0]
         out += [

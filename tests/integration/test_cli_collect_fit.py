@@ -127,7 +127,7 @@ def test_collect_bad_scenario_names_the_file_and_key(tmp_path: Path, extra: str,
     ("args", "needles"),
     [
         (["--scenario", "nowhere.toml"], ["nowhere.toml", "file not found"]),
-        (["--trials", "0"], ["--trials", "at least 1"]),
+        (["--trials", "0"], ["--trials", "1 to 1000"]),
         (["--seed", "-3"], ["--seed"]),
         (["--zone", "knee"], ["no zone named 'knee'", "built-in default scenario"]),
     ],

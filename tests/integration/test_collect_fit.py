@@ -263,8 +263,9 @@ def test_collect_refuses_bad_requests(tmp_path: Path) -> None:
     scenario = load_scenario()
     with pytest.raises(InputError, match="no zone named 'knee'"):
         collect_indentation(scenario, tmp_path, zones=["knee"])
-    with pytest.raises(InputError, match="at least 1"):
-        collect_indentation(scenario, tmp_path, trials=0)
+    for trials in (0, 1001):  # the bounds of [indentation] trials, whatever sets the count
+        with pytest.raises(InputError, match="1 to 1000"):
+            collect_indentation(scenario, tmp_path, trials=trials)
     unmodeled = ScenarioConfig(zones=tuple(replace(z, modeled=False) for z in scenario.zones))
     with pytest.raises(InputError, match="no modeled zone"):
         collect_indentation(unmodeled, tmp_path)

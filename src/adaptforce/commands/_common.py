@@ -26,3 +26,9 @@ HostOpt = Annotated[
     typer.Option("--host", help="Robot address (ur, franka; default: the scenario's \\[backend] host).",
                  show_default=False),
 ]
+
+AllowLargeOpt = Annotated[
+    bool,
+    typer.Option("--allow-large", help="Run the job even if its estimate is above the budget (2 h of wall "
+                 "time or 4 GiB of memory); without it such a job is refused before it starts."),
+]

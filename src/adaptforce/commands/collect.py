@@ -59,8 +59,6 @@ def register(app: typer.Typer) -> None:
         robot: RobotOpt = "sim",
         host: HostOpt = None,
     ) -> None:
-        if trials is not None and trials < 1:
-            raise InputError(f"--trials must be at least 1, got {trials}")
         if seed < 0:
             raise InputError(f"--seed must be >= 0, got {seed}")
 

@@ -25,7 +25,7 @@ from ..evaluation import goal_table as goals
 from ..pipeline.evaluate import evaluate as run_evaluation
 from ..progress import rich_progress
 from ..robots.factory import BACKENDS
-from ._common import HostOpt, RobotOpt, ScenarioOpt, console
+from ._common import AllowLargeOpt, HostOpt, RobotOpt, ScenarioOpt, console
 
 _EPILOG = (
     "Examples:\n\n"
@@ -183,6 +183,7 @@ def register(app: typer.Typer) -> None:
             typer.Option("--learned", help="learned_gain.json from `adaptforce learn`: adds the learned row "
                          "(the learned controller).", show_default=False),
         ] = None,
+        allow_large: AllowLargeOpt = False,
     ) -> None:
         """Run the experiments of the paper (§III-C) and the baselines on the same trials.
 
@@ -214,6 +215,7 @@ def register(app: typer.Typer) -> None:
                 seeds=_ints(seeds, "seeds"), references_N=_floats(references, "references-N"),
                 write_logs=not no_logs, backend=robot, host=host, zone=zone, tuned=tuned,
                 tune_on_robot=tune_on_robot, paper_module=mod_paper, progress=progress, learned=policy,
+                allow_large=allow_large,
             )
         console.print(goal_table(result.summary))
         if robot != "sim":

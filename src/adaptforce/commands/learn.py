@@ -15,7 +15,7 @@ from ..errors import InputError
 from ..pipeline.learn import check_output
 from ..pipeline.learn import learn as run_learn
 from ..progress import rich_progress
-from ._common import ScenarioOpt, console
+from ._common import AllowLargeOpt, ScenarioOpt, console
 from .train import _check_jax
 
 _EPILOG = (
@@ -45,6 +45,7 @@ def register(app: typer.Typer) -> None:
         seed: Annotated[int, typer.Option(help="Seeds the worlds, the noise and the network.")] = 0,
         quick: Annotated[bool, typer.Option("--quick", help="A few seconds' training: a first look, not a "
                                             "controller to use.")] = False,
+        allow_large: AllowLargeOpt = False,
     ) -> None:
         """Train the learned controller: a loop-gain network on the delay state, in closed loop.
 
@@ -63,7 +64,7 @@ def register(app: typer.Typer) -> None:
             cfg = dataclasses.replace(cfg, iterations=iterations)
         _check_jax()
         with rich_progress("learning") as progress:
-            run = run_learn(scen, out, cfg, progress=progress)
+            run = run_learn(scen, out, cfg, progress=progress, allow_large=allow_large)
         res = run.result
         ev = res.evaluation or {}
         console.print(f"trained {'-'.join(map(str, res.policy.layer_sizes))} on "

@@ -10,11 +10,11 @@ from rich.markup import escape
 
 from ..config import load_scenario
 from ..control import PRESETS, ControllerConfig
-from ..errors import InputError
+from ..errors import InputError, Interrupted
 from ..loop import ReferenceProfile
 from ..pipeline.gains import gain_from_spec
-from ..pipeline.run import check_session, run_session
-from ._common import HostOpt, RobotOpt, ScenarioOpt, console
+from ..pipeline.run import check_session, run_session, session_duration_s
+from ._common import AllowLargeOpt, HostOpt, RobotOpt, ScenarioOpt, console
 
 HELP = (
     "Press the probe at a reference force with the adaptive hybrid controller (APPROACH → "
@@ -87,6 +87,7 @@ def register(app: typer.Typer) -> None:
         retract: Annotated[
             bool, typer.Option("--retract/--no-retract", help="Retract to the safety height after the run."),
         ] = True,
+        allow_large: AllowLargeOpt = False,
     ) -> None:
         if (module is None) == (gain is None):
             raise InputError("give exactly one of --module FILE or --gain SPEC (for example --gain fixed:0.002)")
@@ -109,7 +110,9 @@ def register(app: typer.Typer) -> None:
                                 controller=ctl_cfg)
         reference = ReferenceProfile.from_csv(profile) if profile is not None else float(reference_n)  # type: ignore[arg-type]
         # Every input error before the first line of output (and before a robot is touched).
-        check_session(scen, reference, zone=zone, backend=robot, host=host, controller_overrides=overrides)
+        check_session(scen, reference, zone=zone, backend=robot, host=host, controller_overrides=overrides, out_dir=out,
+                      duration_s=session_duration_s(scen, reference, duration_s),
+                      allow_large=allow_large)
 
         def show(tr: object) -> None:
             t = tr.time_s  # type: ignore[attr-defined]
@@ -122,10 +125,9 @@ def register(app: typer.Typer) -> None:
         try:
             result = run_session(scen, policy, out, reference=reference, duration_s=duration_s, zone=zone, seed=seed,
                                  backend=robot, host=host, controller_overrides=overrides, retract_at_end=retract,
-                                 on_transition=show)
+                                 on_transition=show, allow_large=allow_large)
         except KeyboardInterrupt:
-            console.print(f"interrupted: robot stopped; the log so far is in {out / 'episode.csv'}")
-            raise typer.Exit(130) from None
+            raise Interrupted(f"robot stopped; the log so far is in {out / 'episode.csv'}") from None
         o = result.summary["outcome"]
         src = o.get("force_source", "measured")
 

@@ -14,7 +14,7 @@ from ..errors import InputError
 from ..pipeline.solve import solve_and_save
 from ..progress import rich_progress
 from ..value_iteration import SolveConfig
-from ._common import ScenarioOpt, console
+from ._common import AllowLargeOpt, ScenarioOpt, console
 
 HELP = (
     "Learn the optimal gain policy Kp(x) of every zone and reference force by value iteration "
@@ -66,6 +66,7 @@ def register(app: typer.Typer) -> None:
             ),
         ] = False,
         scenario: ScenarioOpt = None,
+        allow_large: AllowLargeOpt = False,
     ) -> None:
         if scenario is not None and not latency_aware:
             raise InputError("--scenario only matters with --latency-aware (it gives the robot's loop latency)")
@@ -73,7 +74,8 @@ def register(app: typer.Typer) -> None:
         if latency_aware:
             cfg = SolveConfig.latency_aware(load_scenario(scenario), base=cfg)
         with rich_progress("solve", transient=True) as progress:
-            result = solve_and_save(models, out, config=cfg, plot=plot, progress=progress)
+            result = solve_and_save(models, out, config=cfg, plot=plot, progress=progress,
+                                    allow_large=allow_large)
 
         ps = result.policy_set
         n_r = len(ps.references_N)

@@ -15,7 +15,7 @@ from ..errors import InputError
 from ..pipeline.train import train_from_file
 from ..progress import rich_progress
 from ..value_iteration import load_policies
-from ._common import console
+from ._common import AllowLargeOpt, console
 
 _EPILOG = (
     "Examples:\n\n"
@@ -76,6 +76,7 @@ def register(app: typer.Typer) -> None:
                 show_default=False,
             ),
         ] = None,
+        allow_large: AllowLargeOpt = False,
     ) -> None:
         """Train the adaptation module (MLP \\[r, f, df/dx] → Kp) on value-iteration policies.
 
@@ -99,7 +100,8 @@ def register(app: typer.Typer) -> None:
         _check_jax()
         policy_set = load_policies(policies)  # bad input fails here, before the progress bar
         with rich_progress("training") as progress:
-            run = train_from_file(policy_set, out, cfg, progress=progress, source=policies.name)
+            run = train_from_file(policy_set, out, cfg, progress=progress, source=policies.name,
+                                  allow_large=allow_large)
         _summary(run)
 
 

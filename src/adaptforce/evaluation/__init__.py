@@ -46,7 +46,7 @@ from .controllers import (
     HARDWARE_DEFAULT_CONTROLLERS,
     make_controller,
 )
-from .grid import GridPlan, GridResult, GridSettings, LogPathFn, PressFn, prepare_grid, run_grid
+from .grid import GridInterrupted, GridPlan, GridResult, GridSettings, LogPathFn, PressFn, prepare_grid, run_grid
 from .limits import press_lower_bound_s
 from .metrics import (
     METRIC_FIELDS,
@@ -98,6 +98,7 @@ __all__ = [
     "TUNED_BASELINES",
     "EpisodeMetrics",
     "Goal",
+    "GridInterrupted",
     "GridPlan",
     "GridResult",
     "GridSettings",

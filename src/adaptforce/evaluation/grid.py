@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from ..adaptation import AdaptationModule, LearnedGainPolicy
+from ..budget import Estimate
 from ..config import ScenarioConfig, TestConfig, load_scenario
 from ..control import ControllerConfig
 from ..errors import InputError
@@ -85,6 +86,13 @@ class GridSettings:
     tune_on_robot: bool = False
 
 
+PRESS_OVERHEAD_S = 2.0
+"""Approach and retract time added to each press's ``duration_s`` in :meth:`GridPlan.estimate` [s]."""
+
+SIM_PERIOD_COST_S = 150e-6
+"""Wall time of one simulated control period in the grid [s] (measured: about 100 µs on two cores)."""
+
+
 @dataclass(frozen=True)
 class GridPlan:
     """A checked grid, ready to run (made by :func:`prepare_grid`).
@@ -137,6 +145,22 @@ class GridPlan:
     def total_presses(self) -> int:
         return self.tuning_presses + len(self.trials) * len(self.controllers)
 
+    def estimate(self) -> Estimate:
+        """The grid's size before it runs: presses and wall time (:mod:`adaptforce.budget`).
+
+        A press lasts ``[test] duration_s`` plus the approach and retract (taken as
+        :data:`PRESS_OVERHEAD_S`). A real arm presses in real time; the simulator costs about
+        :data:`SIM_PERIOD_COST_S` of wall time per control period (controller, tissue, log).
+        """
+        test, period = self.scenario.test, self.scenario.robot.period_s
+        press_s = test.duration_s + PRESS_OVERHEAD_S
+        per_press = press_s if self.hardware else press_s / period * SIM_PERIOD_COST_S
+        where = f"on the {self.settings.backend} arm" if self.hardware else "on the simulator"
+        return Estimate(f"evaluate: {self.total_presses} presses {where} ({len(self.controllers)} controllers × "
+                        f"{len(self.trials)} trials, {self.tuning_presses} tuning)",
+                        wall_s=self.total_presses * per_press,
+                        fix="fewer --seeds, --references-N or --controllers")
+
     @property
     def force_source(self) -> str:
         """What the metrics are computed on: ``"true"`` (simulator) or ``"measured"`` (real arm)."""
@@ -158,6 +182,8 @@ class GridResult:
         The ``oracle_vi`` policies (given or solved), None without that row.
     presses : int
         Presses made (tuning included).
+    partial : bool
+        The grid was interrupted: ``records`` holds the presses that had finished.
     """
 
     plan: GridPlan
@@ -165,6 +191,19 @@ class GridResult:
     tuned: TunedBaselines
     oracle: PolicySet | None
     presses: int
+    partial: bool = False
+
+
+class GridInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`run_grid`; :attr:`result` holds the presses that had finished.
+
+    A KeyboardInterrupt still (code that knows nothing of it stops as before); the robot was
+    closed on the way out.
+    """
+
+    def __init__(self, result: GridResult) -> None:
+        super().__init__(f"interrupted after {result.presses} of {result.plan.total_presses} presses")
+        self.result = result
 
 
 # -- preparing: every check before any work --------------------------------------------
@@ -237,6 +276,14 @@ def _restrict_scenario(scen: ScenarioConfig, settings: GridSettings) -> Scenario
         scen = dataclasses.replace(scen, test=test)
     if not test.seeds or not test.references_N:
         raise InputError("the evaluation needs at least one seed and one reference")
+    # As `run` refuses: a press at or above the force gate only ever retracts.
+    cfg = ControllerConfig.for_scenario(scen)
+    gate = min(cfg.f_max_N, scen.safety.f_max_N) if cfg.f_max_N is not None else scen.safety.f_max_N
+    high = [r for r in test.references_N if not r < gate]
+    if high:
+        where = "--references-N" if references is not None else "[test] references_N"
+        raise InputError(f"{where}: {', '.join(f'{r:g}' for r in high)} N not below the force gate f_max "
+                         f"{gate:g} N ([safety] f_max_N / [controller] f_max_N)")
     return scen
 
 
@@ -347,10 +394,13 @@ class _Counter:
 
 
 def _press_all(plan: GridPlan, tuned: TunedBaselines, oracle: PolicySet | None, robot: Robot | None,
-               counter: _Counter, log_path: LogPathFn | None, on_press: PressFn | None) -> list[dict[str, Any]]:
-    """Every controller on every trial, in order: the ``metrics.json`` records."""
+               counter: _Counter, log_path: LogPathFn | None, on_press: PressFn | None,
+               records: list[dict[str, Any]]) -> None:
+    """Every controller on every trial, in order: append the ``metrics.json`` records to ``records``.
+
+    Appending as each press ends keeps the finished presses when the grid is interrupted.
+    """
     scen, backend, source = plan.scenario, plan.settings.backend, plan.force_source
-    records: list[dict[str, Any]] = []
     for name in plan.controllers:
         module = plan.paper_module if name == "module_paper" else plan.module
         for tr in plan.trials:
@@ -375,7 +425,6 @@ def _press_all(plan: GridPlan, tuned: TunedBaselines, oracle: PolicySet | None, 
                 on_press(name, tr, log, m)
             settle = "never" if m.settling_time_s is None else f"{m.settling_time_s:.2f} s"
             counter.tick(f"{name} {tr.zone.name} r={tr.reference_N:g} N seed {tr.seed}: settle {settle}")
-    return records
 
 
 def run_grid(
@@ -422,10 +471,16 @@ def run_grid(
     # single client slot is freed); the simulator builds a fresh arm per press instead.
     connection = (factory.make_robot(scen, backend=settings.backend, host=settings.host) if plan.hardware
                   else contextlib.nullcontext())
-    with connection as robot:
-        tuned = plan.tuned
-        if plan.need_tuning:
-            tuned = tune_baselines(scen, plan.tuning, plan.controllers, robot=robot, tick=counter.tick)
-        tuned = tuned or TunedBaselines()
-        records = _press_all(plan, tuned, oracle, robot, counter, log_path, on_press)
+    records: list[dict[str, Any]] = []
+    tuned = plan.tuned
+    try:
+        with connection as robot:
+            if plan.need_tuning:
+                tuned = tune_baselines(scen, plan.tuning, plan.controllers, robot=robot, tick=counter.tick)
+            tuned = tuned or TunedBaselines()
+            _press_all(plan, tuned, oracle, robot, counter, log_path, on_press, records)
+    except KeyboardInterrupt:
+        partial = GridResult(plan=plan, records=records, tuned=tuned or TunedBaselines(), oracle=oracle,
+                             presses=counter.done, partial=True)
+        raise GridInterrupted(partial) from None
     return GridResult(plan=plan, records=records, tuned=tuned, oracle=oracle, presses=counter.done)

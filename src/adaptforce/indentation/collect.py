@@ -6,6 +6,7 @@ real arm every trial is made where the probe stands.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import zlib
 from collections.abc import Callable, Sequence
@@ -14,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..artifacts import check_output_dir
 from ..config import ForceModel, IndentationConfig, ScenarioConfig, ZoneConfig, load_scenario
-from ..errors import InputError
+from ..errors import InputError, Interrupted
 from ..progress import ProgressFn, no_progress
 from ..robots import factory
 from ..robots.protocol import Robot
@@ -140,8 +142,9 @@ def collect_indentation(
     """
     if backend != "sim" and (source is None or isinstance(source, ScenarioConfig)):
         hw_scen = source if isinstance(source, ScenarioConfig) else (scenario or load_scenario())
-        if trials is not None and int(trials) < 1:
-            raise InputError(f"trials must be at least 1, got {trials}")
+        if trials is not None:
+            _check_trials(int(trials))
+        check_output_dir(out_dir, what="indentation CSVs")  # before the arm is connected
         with factory.make_robot(hw_scen, backend=backend, host=host) as robot:
             return collect_indentation(lambda _zone, _seed: robot, out_dir, trials=trials, seed=seed,
                                        config=config, zones=zones, scenario=hw_scen, before_zone=before_zone,
@@ -155,15 +158,17 @@ def collect_indentation(
         make = source
         jitter_ok = False
     cfg = config or (scen.indentation if scen is not None else IndentationConfig())
-    n_trials = cfg.trials if trials is None else int(trials)
-    if n_trials < 1:
-        raise InputError(f"trials must be at least 1, got {n_trials}")
+    n_trials = cfg.trials if trials is None else _check_trials(int(trials))
     zone_list = _resolve_zones(zones, scen)
     if scen is not None:
         check_speeds(cfg, scen.robot.max_speed_m_s if jitter_ok else math.inf, f_max_N=scen.safety.f_max_N)
     report = progress or no_progress
     total = n_trials * len(zone_list)
-    out = Path(out_dir)
+    out = check_output_dir(out_dir, what="indentation CSVs")
+    check_output_dir(out / "indentation", what="indentation CSVs")
+    for zone in zone_list:
+        if (out / "indentation" / f"{zone.name}.csv").is_dir():
+            raise InputError(f"{out / 'indentation' / zone.name}.csv: is a folder; the zone's CSV would go there")
     results: list[ZoneCollection] = []
     robot_name = "unknown"
     done = 0
@@ -171,18 +176,22 @@ def collect_indentation(
     for zone in zone_list:
         if before_zone is not None:
             before_zone(zone)
-        trial_results = []
-        for i in range(n_trials):
-            rng = _trial_seed(seed, zone.name, i)
-            # Tissue jitter only where there is a tissue model to jitter: the simulator.
-            jitter = jitter_ok and cfg.jitter_rel_std > 0
-            jittered = jitter_zone(zone, rng, rel_std=cfg.jitter_rel_std) if jitter else zone
-            trial_seed = int(rng.integers(0, 2**31 - 1))
-            robot = make(jittered, trial_seed)
-            robot_name = _robot_name(robot)
-            trial_results.append(indent_once(robot, cfg, trial=i, seed=trial_seed))
-            done += 1
-            report(done, total, f"{zone.name} trial {i + 1}/{n_trials}")
+        trial_results: list[IndentationTrial] = []
+        try:
+            for i in range(n_trials):
+                rng = _trial_seed(seed, zone.name, i)
+                # Tissue jitter only where there is a tissue model to jitter: the simulator.
+                jitter = jitter_ok and cfg.jitter_rel_std > 0
+                jittered = jitter_zone(zone, rng, rel_std=cfg.jitter_rel_std) if jitter else zone
+                trial_seed = int(rng.integers(0, 2**31 - 1))
+                robot = make(jittered, trial_seed)
+                robot_name = _robot_name(robot)
+                trial_results.append(indent_once(robot, cfg, trial=i, seed=trial_seed))
+                done += 1
+                report(done, total, f"{zone.name} trial {i + 1}/{n_trials}")
+        except KeyboardInterrupt:
+            raise Interrupted(_keep_partial(out, zone, trial_results, n_trials, results, robot_name, cfg,
+                                            seed)) from None
         path = write_indentation_csv(
             out / "indentation" / f"{zone.name}.csv",
             zone.name,
@@ -193,6 +202,28 @@ def collect_indentation(
         )
         results.append(ZoneCollection(zone.name, path, tuple(trial_results)))
     return CollectResult(out_dir=out, zones=tuple(results), robot=robot_name, config=cfg)
+
+
+def _keep_partial(out: Path, zone: ZoneConfig, trials: Sequence[IndentationTrial], planned: int,
+                  finished: Sequence[ZoneCollection], robot_name: str, cfg: IndentationConfig, seed: int) -> str:
+    """Write the finished trials of an interrupted zone (marked partial); return what was kept, in a line."""
+    kept = [str(z.path) for z in finished]
+    if trials:
+        path = write_indentation_csv(out / "indentation" / f"{zone.name}.csv", zone.name, trials, robot=robot_name,
+                                     config=cfg, extra={"seed": seed, "partial": f"{len(trials)} of {planned} trials"})
+        kept.append(f"{path} (partial: {len(trials)} of {planned} trials)")
+    if not kept:
+        return f"collect stopped during the first trial of {zone.name}; nothing to keep"
+    return "collect stopped; kept " + ", ".join(kept)
+
+
+def _check_trials(n: int) -> int:
+    """``n`` if it is a valid trial count: the bounds of ``[indentation] trials``, whatever sets it."""
+    bounds = {f.name: f.metadata for f in dataclasses.fields(IndentationConfig)}["trials"]
+    if not bounds["ge"] <= n <= bounds["le"]:
+        raise InputError(f"--trials / [indentation] trials must be {bounds['ge']:g} to {bounds['le']:g} per zone, "
+                         f"got {n}")
+    return n
 
 
 def _resolve_zones(zones: Sequence[str | ZoneConfig] | None, scen: ScenarioConfig | None) -> list[ZoneConfig]:

@@ -18,9 +18,18 @@ from .. import artifacts
 from ..adaptation import AdaptationModule, LearnedGainPolicy
 from ..config import ScenarioConfig, to_dict
 from ..control import ControllerConfig
+from ..errors import Interrupted
 from ..evaluation.baselines import TunedBaselines, TuningConfig, baseline_parameters
 from ..evaluation.controllers import CONTROLLER_DESCRIPTIONS
-from ..evaluation.grid import GridPlan, GridResult, GridSettings, LogPathFn, prepare_grid, run_grid
+from ..evaluation.grid import (
+    GridInterrupted,
+    GridPlan,
+    GridResult,
+    GridSettings,
+    LogPathFn,
+    prepare_grid,
+    run_grid,
+)
 from ..evaluation.metrics import SETTLE_DWELL_S, STEADY_WINDOW_S, EpisodeMetrics, settle_band_N
 from ..evaluation.oracle import oracle_solve_grid
 from ..evaluation.press import Trial
@@ -108,17 +117,29 @@ class _Traces:
                                             log.time_s[w], shown, None if self.hardware else log.force_N[w]))
 
 
+def _partial(grid: GridResult) -> dict[str, int] | None:
+    """How much of an interrupted grid was done (None for a complete one)."""
+    if not grid.partial:
+        return None
+    return {"presses_done": len(grid.records), "presses_planned": len(grid.plan.trials) * len(grid.plan.controllers)}
+
+
 def _write_tables(out: Path, grid: GridResult) -> tuple[Path, list[SummaryRow]]:
-    """``metrics.json``, ``summary.json``, ``summary.md`` and ``goals.md``."""
+    """``metrics.json``, ``summary.json``, ``summary.md`` and ``goals.md`` (marked when partial)."""
     plan, records = grid.plan, grid.records
     metrics_path = artifacts.write_json(out / "metrics.json", records)
     summary = summarize(records)
+    partial = _partial(grid)
     artifacts.write_json(out / "summary.json", {"schema_version": 1, "rows": [r.as_dict() for r in summary],
-                                                "goals": goal_table(summary)})
+                                                "goals": goal_table(summary),
+                                                **({"partial": partial} if partial else {})})
+    banner = ("" if partial is None else f"**Partial:** interrupted after {partial['presses_done']} of "
+              f"{partial['presses_planned']} presses; every number below is over the finished presses only.\n\n")
     note = ("" if not plan.hardware else f"\nOn the {plan.settings.backend} arm: every metric is on the MEASURED "
             "force (sensor noise included); the true contact force is unknown on a real arm.\n")
-    artifacts.write_text(out / "summary.md", summary_markdown(summary) + note + "\n" + headline_markdown(summary))
-    artifacts.write_text(out / "goals.md", goal_markdown(summary))
+    artifacts.write_text(out / "summary.md",
+                         banner + summary_markdown(summary) + note + "\n" + headline_markdown(summary))
+    artifacts.write_text(out / "goals.md", banner + goal_markdown(summary))
     return metrics_path, summary
 
 
@@ -147,6 +168,7 @@ def _provenance(grid: GridResult, scenario_name: str) -> dict[str, Any]:
                 "cap_share": row.cap_share, "floor_share": row.floor_share, "clip_share": row.clip_share}
     return {
         "schema_version": 1,
+        **({"partial": _partial(grid)} if grid.partial else {}),
         "backend": backend,
         "host": (settings.host or scen.backend.get("host")) if hardware else None,
         "scenario": {
@@ -204,6 +226,19 @@ def _draw_figures(figs_dir: Path, grid: GridResult, traces: Sequence[plots.Force
     return figures
 
 
+def _keep_partial(out: Path, grid: GridResult, scenario_name: str) -> str:
+    """Write the tables of an interrupted grid's finished presses; return what was kept, in a line."""
+    n = len(grid.records)
+    if n == 0:
+        return (f"evaluate stopped after {grid.presses} presses, before any press of the grid had finished; "
+                f"nothing to keep in {out}")
+    _write_tables(out, grid)
+    artifacts.write_json(out / "evaluation.json", _provenance(grid, scenario_name))
+    planned = _partial(grid)["presses_planned"]  # type: ignore[index]
+    return (f"evaluate stopped after {n} of {planned} presses; their results are kept in {out} "
+            "(metrics.json, summary.md, goals.md, evaluation.json marked partial, and their logs; no figures)")
+
+
 def evaluate(
     scenario: ScenarioConfig | str | Path | None,
     module: AdaptationModule | str | Path | None,
@@ -225,6 +260,7 @@ def evaluate(
     paper_module: AdaptationModule | str | Path | None = None,
     progress: ProgressFn | None = None,
     learned: LearnedGainPolicy | str | Path | None = None,
+    allow_large: bool = False,
 ) -> EvaluationResult:
     """Run every controller on the same trials and write the experiment's artifacts.
 
@@ -287,10 +323,19 @@ def evaluate(
     learned : LearnedGainPolicy or path of learned_gain.json, optional
         The network of the ``learned`` row (`adaptforce learn`); with it, ``learned`` is among
         the default controllers.
+    allow_large : bool
+        Run a grid above :data:`~adaptforce.budget.DEFAULT_BUDGET` (:meth:`GridPlan.estimate`).
 
     Returns
     -------
     EvaluationResult
+
+    Raises
+    ------
+    Interrupted
+        On Ctrl-C during the presses: the finished presses' tables are written first, marked
+        partial (``"partial"`` in ``summary.json`` and ``evaluation.json``, a banner in
+        ``summary.md`` and ``goals.md``), and the message says what was kept.
 
     Files written
     -------------
@@ -309,12 +354,15 @@ def evaluate(
         tuning=tuning or TuningConfig(), oracle_grid=oracle_grid, backend=backend, host=host, zone=zone,
         tune_on_robot=tune_on_robot,
     )
+    out = artifacts.check_output_dir(out_dir, what="evaluation's tables, logs and figures")
     plan = prepare_grid(scenario, module, settings, paper_module=paper_module, tuned=tuned, learned=learned)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    plan.estimate().check(allow=allow_large)
     traces = _Traces(plan)
-    grid = run_grid(plan, oracle_policies=oracle_policies, progress=progress,
-                    log_path=_log_paths(out) if write_logs else None, on_press=traces.on_press)
+    try:
+        grid = run_grid(plan, oracle_policies=oracle_policies, progress=progress,
+                        log_path=_log_paths(out) if write_logs else None, on_press=traces.on_press)
+    except GridInterrupted as stop:
+        raise Interrupted(_keep_partial(out, stop.result, scenario_name or plan.scenario_label)) from None
 
     metrics_path, summary = _write_tables(out, grid)
     artifacts.write_json(out / "evaluation.json", _provenance(grid, scenario_name or plan.scenario_label))

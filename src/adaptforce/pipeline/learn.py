@@ -17,6 +17,7 @@ from pathlib import Path
 
 from ..adaptation.closed_loop import ClosedLoopConfig, ClosedLoopResult, ControllerConstants, train_closed_loop
 from ..artifacts import check_output_file
+from ..budget import Estimate
 from ..config import ScenarioConfig, load_scenario
 from ..control import ControllerConfig
 from ..plots import learned as plots
@@ -58,9 +59,23 @@ def check_output(out_path: str | Path, *, figures: bool = True) -> Path:
     return check_output_file(out_path, example="learned_gain.json", figures=figs)
 
 
+# Measured on the default network (two cores): about 0.8 µs of wall time per simulated world
+# and control period of the batched closed-loop model. Rounded up.
+WORLD_PERIOD_COST_S = 1.5e-6
+
+
+def estimate_learning(config: ClosedLoopConfig, period_s: float) -> Estimate:
+    """The wall time of :func:`learn` before it starts: every update simulates ``2·pairs × worlds``
+    presses of ``duration_s``, and the final check ``eval_worlds`` presses per controller."""
+    periods = config.duration_s / period_s
+    presses = config.iterations * 2 * config.pairs * config.worlds + 2 * config.eval_worlds
+    return Estimate(f"learning: {config.iterations} updates, {presses:,} simulated presses",
+                    wall_s=presses * periods * WORLD_PERIOD_COST_S, fix="fewer --iterations")
+
+
 def learn(scenario: ScenarioConfig | str | Path | None, out_path: str | Path,
           config: ClosedLoopConfig | None = None, *, figures: bool = True,
-          progress: ProgressFn | None = None) -> LearnRun:
+          progress: ProgressFn | None = None, allow_large: bool = False) -> LearnRun:
     """Train the learned controller for a scenario's controller and robot period; write it.
 
     Parameters
@@ -75,16 +90,20 @@ def learn(scenario: ScenarioConfig | str | Path | None, out_path: str | Path,
     figures : bool
         Also draw the training curve and the learned gain beside the file.
     progress : callable (done, total, message), optional
+    allow_large : bool
+        Run a training above :data:`~adaptforce.budget.DEFAULT_BUDGET` (:func:`estimate_learning`).
 
     Raises
     ------
     InputError
-        On a bad output path or a controller the model does not reproduce.
+        On a bad output path, a controller the model does not reproduce, or a training above
+        the budget without ``allow_large``.
     """
     scen = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
     out = check_output(out_path, figures=figures)
     cfg = config or ClosedLoopConfig()
     cfg = dataclasses.replace(cfg, ranges=dataclasses.replace(cfg.ranges, period_s=scen.robot.period_s))
+    estimate_learning(cfg, scen.robot.period_s).check(allow=allow_large)
     consts = ControllerConstants.from_config(ControllerConfig.for_scenario(scen, error_prediction=True))
     result = train_closed_loop(cfg, consts=consts, progress=progress)
     out.parent.mkdir(parents=True, exist_ok=True)

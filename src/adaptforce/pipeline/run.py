@@ -7,13 +7,15 @@ the hybrid controller and writes ``episode.csv``, ``run.json`` and ``force.png``
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..artifacts import write_json
+from ..artifacts import check_output_dir, write_json
+from ..budget import Estimate
 from ..config import ScenarioConfig, to_dict
 from ..control import ControllerConfig, GainPolicy, HybridController, Mode
 from ..errors import InputError
@@ -58,6 +60,7 @@ def run_session(
     retract_at_end: bool = True,
     on_transition: TransitionFn | None = None,
     figure: bool = True,
+    allow_large: bool = False,
 ) -> RunResult:
     """One press (or a reference profile) with the hybrid controller on any backend, logged.
 
@@ -91,13 +94,15 @@ def run_session(
         Called with each mode change as it happens.
     figure : bool
         Write ``force.png``.
+    allow_large : bool
+        Run a session above :data:`~adaptforce.budget.DEFAULT_BUDGET` (:func:`estimate_session`).
     """
     out = Path(out_dir)
     profile = as_profile(reference)
-    if duration_s is None:
-        duration_s = profile.duration_s if profile.duration_s > 0 else scenario.test.duration_s
+    duration_s = session_duration_s(scenario, profile, duration_s)
     zone_name = check_session(scenario, profile, zone=zone, backend=backend, host=host,
-                              controller_overrides=controller_overrides)
+                              controller_overrides=controller_overrides, out_dir=out, duration_s=duration_s,
+                              allow_large=allow_large)
     cfg = ControllerConfig.for_scenario(scenario, **(controller_overrides or {}))
     controller = HybridController(gain, cfg, scenario.safety)
     meta = {"backend": backend, "zone": zone_name or "", "seed": seed, "gain": str(gain), "preset": cfg.preset}
@@ -129,6 +134,39 @@ def run_session(
     return RunResult(log=log, log_path=log_path, summary_path=summary_path, figure_path=fig_path, summary=summary)
 
 
+# One logged period in memory (the episode's columns as Python floats while it runs, then
+# arrays), and the simulator's wall time per period; measured, rounded up.
+LOG_BYTES_PER_PERIOD = 400.0
+SIM_PERIOD_COST_S = 150e-6
+
+
+def estimate_session(scenario: ScenarioConfig, duration_s: float, *, backend: str = "sim") -> Estimate:
+    """The size of a run before it starts: wall time (real time on an arm) and the log's memory.
+
+    Parameters
+    ----------
+    scenario : ScenarioConfig
+        Its ``[robot] period_s`` sets the periods.
+    duration_s : float
+        Run length [s].
+    backend : str
+        ``"sim"`` runs faster than real time; any other backend in real time.
+    """
+    periods = float(duration_s) / scenario.robot.period_s
+    wall = float(duration_s) if backend != "sim" else periods * SIM_PERIOD_COST_S
+    return Estimate(f"run of {duration_s:g} s ({periods:,.0f} periods)", wall_s=wall,
+                    memory_bytes=periods * LOG_BYTES_PER_PERIOD, fix="a shorter --duration-s")
+
+
+def session_duration_s(scenario: ScenarioConfig, reference: float | ReferenceProfile,
+                       duration_s: float | None = None) -> float:
+    """The run length [s]: ``duration_s`` if given, else the profile's length, else ``[test] duration_s``."""
+    if duration_s is not None:
+        return float(duration_s)
+    length = as_profile(reference).duration_s
+    return length if length > 0 else scenario.test.duration_s
+
+
 def check_session(
     scenario: ScenarioConfig,
     reference: float | ReferenceProfile,
@@ -137,15 +175,34 @@ def check_session(
     backend: str = "sim",
     host: str | None = None,
     controller_overrides: dict[str, Any] | None = None,
+    out_dir: str | Path | None = None,
+    duration_s: float | None = None,
+    allow_large: bool = False,
 ) -> str | None:
     """Check what :func:`run_session` can check before any robot is built; return the zone name.
+
+    Parameters
+    ----------
+    out_dir : path, optional
+        Also check that the output folder can be written (:func:`~adaptforce.artifacts.check_output_dir`).
+    duration_s : float, optional
+        Also check the run length: finite, > 0, and within the budget (:func:`estimate_session`)
+        unless ``allow_large``.
 
     Raises
     ------
     InputError
         An unknown backend or zone, a hardware backend without an address, a bad
-        ``[controller]`` table, or a reference that is not below the force gate.
+        ``[controller]`` table, a reference that is not below the force gate, an output folder
+        that cannot be written, or a run length that is not a positive number or is above the
+        budget.
     """
+    if out_dir is not None:
+        check_output_dir(out_dir, what="run's log and figure")
+    if duration_s is not None:
+        if not (math.isfinite(duration_s) and duration_s > 0):
+            raise InputError(f"--duration-s must be a positive number of seconds, got {duration_s!r}")
+        estimate_session(scenario, duration_s, backend=backend).check(allow=allow_large)
     if backend not in factory.BACKENDS:
         raise InputError(f"unknown robot backend {backend!r} (choose from: {', '.join(factory.BACKENDS)})")
     cfg = ControllerConfig.for_scenario(scenario, **(controller_overrides or {}))

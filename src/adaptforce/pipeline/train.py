@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -10,6 +11,7 @@ from typing import Any
 from ..adaptation import LozoResult, TrainConfig, TrainResult, _fit, build_dataset
 from ..adaptation.training import _fit_with_lozo
 from ..artifacts import check_output_file
+from ..budget import Estimate
 from ..plots import training as plots
 from ..progress import ProgressFn
 from ..tissue import stiffening_offset_N
@@ -27,6 +29,34 @@ class TrainingRun:
     lozo_note: str | None = None
 
 
+# Measured (two cores): about 0.3 µs per row and epoch on the default 3-6-3-1 network and 123k
+# rows, and about 0.5 ms per update whatever the rows (small sets are dominated by it); a wider
+# network costs more per parameter. Rounded up.
+ROW_EPOCH_COST_S = 2e-7
+ROW_EPOCH_COST_S_PER_PARAMETER = 4e-9
+UPDATE_COST_S = 5e-4
+
+
+def estimate_training(rows: int, config: TrainConfig, *, runs: int = 1) -> Estimate:
+    """The wall time of a training before it starts.
+
+    Parameters
+    ----------
+    rows : int
+        Training rows (one per zone, reference and depth of the policies).
+    config : TrainConfig
+        Its ``epochs``, ``micro_batches`` (updates per epoch) and ``hidden`` widths set the cost.
+    runs : int
+        Trainings run together (1 + the leave-one-zone-out runs).
+    """
+    widths = (3, *config.hidden, 1)
+    params = sum((a + 1) * b for a, b in itertools.pairwise(widths))
+    per_epoch = (rows * (ROW_EPOCH_COST_S + ROW_EPOCH_COST_S_PER_PARAMETER * params)
+                 + config.micro_batches * UPDATE_COST_S)
+    return Estimate(f"training of {runs} network(s) of {params} parameters on {rows:,} rows for {config.epochs} "
+                    "epochs", wall_s=per_epoch * config.epochs * runs, fix="fewer --epochs or a smaller --hidden")
+
+
 def train_from_file(
     policies: str | Path | PolicySet,
     out_path: str | Path,
@@ -35,6 +65,7 @@ def train_from_file(
     figures: bool = True,
     progress: ProgressFn | None = None,
     source: str | None = None,
+    allow_large: bool = False,
 ) -> TrainingRun:
     """Load ``policies.npz`` (or take a loaded PolicySet), train, evaluate, and write
     ``module.json`` and figures beside it.
@@ -42,12 +73,14 @@ def train_from_file(
     Figures (PNG, named after ``out_path``'s stem): ``<stem>_train_loss.png`` (loss curves),
     ``<stem>_train_kp.png`` (network Kp(x) over the value-iteration Kp(x) for a few references
     per zone) and, with ``config.leave_one_zone_out``, ``<stem>_train_lozo.png``. ``source``
-    names the policies in ``module.json`` (default: the file name).
+    names the policies in ``module.json`` (default: the file name). ``allow_large`` runs a
+    training above :data:`~adaptforce.budget.DEFAULT_BUDGET` (:func:`estimate_training`).
 
     Raises
     ------
     InputError / ArtifactError
-        On a bad policies file, an unusable output path or bad settings.
+        On a bad policies file, an unusable output path, bad settings, or a training above the
+        budget without ``allow_large``.
     """
     cfg = config or TrainConfig()
     stem = Path(out_path).with_suffix("")
@@ -55,9 +88,12 @@ def train_from_file(
     out = check_output_file(out_path, example="module.json", figures=figs)
     policy_set = policies if isinstance(policies, PolicySet) else load_policies(policies)
     dataset = build_dataset(policy_set)
+    with_lozo = cfg.leave_one_zone_out and len(dataset.present_zones) >= 2
+    runs = 1 + (len(dataset.present_zones) if with_lozo else 0)
+    estimate_training(len(dataset), cfg, runs=runs).check(allow=allow_large)
     lozo: list[LozoResult] = []
     note = None
-    if cfg.leave_one_zone_out and len(dataset.present_zones) >= 2:
+    if with_lozo:
         # The main run and the leave-one-zone-out runs train together, in one program.
         result, lozo = _fit_with_lozo(dataset, cfg, progress)
     else:
