@@ -171,6 +171,13 @@ def run_demo(
     Returns
     -------
     DemoResult
+
+    Raises
+    ------
+    Interrupted
+        On Ctrl-C: the finished steps' files stay, an interrupted evaluation keeps its finished
+        presses (marked partial), and ``demo.json`` records ``partial`` (steps done, the step
+        stopped in).
     """
     cfg = settings or (QUICK if quick else FULL)
     scen = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
