@@ -389,13 +389,13 @@ def read_json(
     data = parse_json_text(text, source=str(p))
     if schema_version is not None:
         if not isinstance(data, dict):
-            raise ArtifactError(f"{p}: {kind} must be a JSON object, not {_json_type(data)}")
+            raise ArtifactError(f"{p}: {kind} must be a JSON object, not {json_type_name(data)}")
         if "schema_version" not in data or data["schema_version"] is None:
             raise ArtifactError(f"{p}: {kind} has no schema_version (expected {schema_version})")
         found = data["schema_version"]
         if isinstance(found, bool) or not isinstance(found, int):
             raise ArtifactError(f"{p}: {kind} schema_version must be the integer {schema_version}, "
-                                f"not {_json_type(found)} {_short(repr(found), 40)}")
+                                f"not {json_type_name(found)} {_short(repr(found), 40)}")
         if found != schema_version:
             raise ArtifactError(
                 f"{p}: {kind} has schema_version {found!r}; this version of adaptforce "
@@ -404,8 +404,8 @@ def read_json(
     return data
 
 
-def _json_type(value: Any) -> str:
-    """The JSON name of a parsed value's type, for messages."""
+def json_type_name(value: Any) -> str:
+    """The JSON name of a parsed value's type, for messages (``"a number"``, ``"an array"``)."""
     if value is None:
         return "null"
     if isinstance(value, bool):

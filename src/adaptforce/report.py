@@ -28,7 +28,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from .artifacts import read_json, write_text
+from .artifacts import json_type_name, read_json, write_text
 from .errors import ArtifactError, InputError
 from .evaluation import SummaryRow, headline
 from .evaluation.summary import HEADLINE_MARKER
@@ -156,18 +156,6 @@ def _read_text(path: Path) -> str:
         raise ArtifactError(f"{path}: cannot read ({exc.strerror or exc})") from None
 
 
-def _json_kind(value: Any) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, int | float):
-        return "a number"
-    if isinstance(value, str):
-        return "a string"
-    return "an array" if isinstance(value, list) else "an object" if isinstance(value, dict) else "a value"
-
-
 def _field(obj: Mapping[str, Any], key: str, kind: str, where: str, *, required: bool = False) -> Any:
     """``obj[key]`` checked against ``kind``: ``str``, ``zone`` (a zone name), ``bool``, ``int``
     (a whole number >= 0), ``num`` (a number), ``obj``, ``list``, ``nums`` (an array of numbers),
@@ -201,7 +189,7 @@ def _field(obj: Mapping[str, Any], key: str, kind: str, where: str, *, required:
                 "num": "a number", "obj": "an object", "list": "an array", "nums": "an array of numbers",
                 "ints": "an array of whole numbers"}[base]
         raise ArtifactError(f"{where}.{key}: must be {want}{' or null' if nullable else ''}, "
-                            f"not {_json_kind(v)} {quote(v, 30)}")
+                            f"not {json_type_name(v)} {quote(v, 30)}")
     if base == "zone":
         check_zone_name(v, where=f"{where}.{key}", error=ArtifactError)
     return v
@@ -221,7 +209,7 @@ def _check_evaluation(data: Any, p: Path) -> dict[str, Any]:
             _field(scen, key, kind, ws)
         for i, z in enumerate(scen.get("zones") or []):
             if not isinstance(z, dict):
-                raise ArtifactError(f"{ws}.zones[{i}]: must be an object, not {_json_kind(z)}")
+                raise ArtifactError(f"{ws}.zones[{i}]: must be an object, not {json_type_name(z)}")
             _field(z, "name", "zone", f"{ws}.zones[{i}]", required=True)
             _field(z, "modeled", "bool?", f"{ws}.zones[{i}]")
     metrics = _field(data, "metrics", "obj?", w)
@@ -232,7 +220,7 @@ def _check_evaluation(data: Any, p: Path) -> dict[str, Any]:
     ctrl = _field(data, "controllers", "obj?", w)
     for name, v in (ctrl or {}).items():
         if not isinstance(v, dict):
-            raise ArtifactError(f"{w}: controllers.{quote(name)}: must be an object, not {_json_kind(v)}")
+            raise ArtifactError(f"{w}: controllers.{quote(name)}: must be an object, not {json_type_name(v)}")
         _field(v, "description", "str?", f"{w}: controllers.{name}")
     tuning = _field(data, "tuning", "obj?", w)
     if tuning is not None:
@@ -266,7 +254,7 @@ def _check_summary(data: Any, p: Path) -> list[SummaryRow] | None:
     for i, row in enumerate(rows):
         wr = f"{w}: rows[{i}]"
         if not isinstance(row, dict):
-            raise ArtifactError(f"{wr}: must be an object, not {_json_kind(row)}")
+            raise ArtifactError(f"{wr}: must be an object, not {json_type_name(row)}")
         unknown = [k for k in row if k not in fields]
         if unknown:
             raise ArtifactError(f"{wr}: unknown field {quote(unknown[0])}")
@@ -289,11 +277,11 @@ _METRIC_KINDS = {
 def _check_metrics(data: Any, p: Path) -> None:
     """``metrics.json``: a list of records whose fields have their documented types."""
     if not isinstance(data, list):
-        raise ArtifactError(f"{p}: metrics.json must be a JSON array of records, not {_json_kind(data)}")
+        raise ArtifactError(f"{p}: metrics.json must be a JSON array of records, not {json_type_name(data)}")
     for i, rec in enumerate(data):
         wr = f"{p}: [{i}]"
         if not isinstance(rec, dict):
-            raise ArtifactError(f"{wr}: a record must be an object, not {_json_kind(rec)}")
+            raise ArtifactError(f"{wr}: a record must be an object, not {json_type_name(rec)}")
         for key, kind in _METRIC_KINDS.items():
             _field(rec, key, kind, wr, required=key in ("controller", "zone"))
 

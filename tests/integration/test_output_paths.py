@@ -130,16 +130,21 @@ def test_an_out_under_a_file_is_refused_before_the_work(tmp_path: Path, monkeypa
     assert_one_line_error(code, err, "not a folder")
 
 
-def test_a_write_that_fails_at_the_end_keeps_the_content_and_says_where(tmp_path: Path, monkeypatch) -> None:
-    dest = tmp_path / "out" / "metrics.json"
+def _refuse_the_rename_onto(dest: Path, error: OSError, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The file system refuses the final rename onto ``dest`` (every other rename works)."""
     real_replace = os.replace
 
-    def full_disk(src: str, dst: str) -> None:
+    def replace(src: str, dst: str) -> None:
         if Path(dst) == dest:
-            raise OSError(28, "No space left on device")
+            raise error
         real_replace(src, dst)
 
-    monkeypatch.setattr(os, "replace", full_disk)
+    monkeypatch.setattr(os, "replace", replace)
+
+
+def test_a_write_that_fails_at_the_end_keeps_the_content_and_says_where(tmp_path: Path, monkeypatch) -> None:
+    dest = tmp_path / "out" / "metrics.json"
+    _refuse_the_rename_onto(dest, OSError(28, "No space left on device"), monkeypatch)
     monkeypatch.chdir(tmp_path)
     with pytest.raises(OutputError) as info:
         artifacts.write_json(dest, {"schema_version": 1, "presses": [1, 2, 3]})
@@ -154,14 +159,7 @@ def test_a_write_that_fails_at_the_end_keeps_the_content_and_says_where(tmp_path
 def test_an_output_error_after_the_work_is_one_line_in_the_cli(inputs: dict[str, Path], tmp_path: Path,
                                                                monkeypatch, capsys) -> None:
     out = tmp_path / "models.json"
-    real_replace = os.replace
-
-    def gone(src: str, dst: str) -> None:
-        if Path(dst) == out:
-            raise PermissionError(13, "Permission denied")
-        real_replace(src, dst)
-
-    monkeypatch.setattr(os, "replace", gone)
+    _refuse_the_rename_onto(out, PermissionError(13, "Permission denied"), monkeypatch)
     monkeypatch.chdir(tmp_path)
     code, _, err = run_cli(["fit", inputs["csv"], "--out", out, "--no-plot"], capsys, monkeypatch)
     assert code == 1
