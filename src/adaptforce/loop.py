@@ -30,6 +30,10 @@ from .errors import ArtifactError, InputError, RobotError
 from .robots.protocol import HasGroundTruth, Observation, Robot
 
 EPISODE_SCHEMA_VERSION = 1
+SIM_PERIOD_COST_S = 150e-6
+"""Wall time [s] of one :func:`run_episode` period on the built-in simulator (controller, tissue,
+log), for the estimates of a job's size: measured about 100 µs on two cores, rounded up."""
+
 EPISODE_COLUMNS = (
     "time_s", "mode", "reference_N", "force_N", "true_force_N", "position_m",
     "stiffness_N_m", "kp", "command_m_s",

@@ -134,6 +134,10 @@ class ControllerConfig:
         cfg = cls.from_table(scenario.controller, **overrides)
         return cfg.resolved(scenario)
 
+    def force_gate_N(self, safety: SafetyConfig) -> float:
+        """The force [N] at which a press retracts: the controller's gate, never above the safety limit."""
+        return min(self.f_max_N, safety.f_max_N) if self.f_max_N is not None else safety.f_max_N
+
     def resolved(self, scenario: ScenarioConfig | None = None) -> ControllerConfig:
         """Fill the robot-derived keys left unset (``period_s``, ``loop_latency_s``, ...) from a scenario.
 

@@ -29,7 +29,7 @@ from ..budget import Estimate
 from ..config import ScenarioConfig, TestConfig, load_scenario
 from ..control import ControllerConfig
 from ..errors import InputError
-from ..loop import EpisodeLog
+from ..loop import SIM_PERIOD_COST_S, EpisodeLog
 from ..progress import ProgressFn, no_progress
 from ..robots import factory
 from ..robots.protocol import Robot
@@ -89,9 +89,6 @@ class GridSettings:
 PRESS_OVERHEAD_S = 2.0
 """Approach and retract time added to each press's ``duration_s`` in :meth:`GridPlan.estimate` [s]."""
 
-SIM_PERIOD_COST_S = 150e-6
-"""Wall time of one simulated control period in the grid [s] (measured: about 100 µs on two cores)."""
-
 
 @dataclass(frozen=True)
 class GridPlan:
@@ -150,7 +147,7 @@ class GridPlan:
 
         A press lasts ``[test] duration_s`` plus the approach and retract (taken as
         :data:`PRESS_OVERHEAD_S`). A real arm presses in real time; the simulator costs about
-        :data:`SIM_PERIOD_COST_S` of wall time per control period (controller, tissue, log).
+        :data:`adaptforce.loop.SIM_PERIOD_COST_S` of wall time per control period (controller, tissue, log).
         """
         test, period = self.scenario.test, self.scenario.robot.period_s
         press_s = test.duration_s + PRESS_OVERHEAD_S
@@ -277,8 +274,7 @@ def _restrict_scenario(scen: ScenarioConfig, settings: GridSettings) -> Scenario
     if not test.seeds or not test.references_N:
         raise InputError("the evaluation needs at least one seed and one reference")
     # As `run` refuses: a press at or above the force gate only ever retracts.
-    cfg = ControllerConfig.for_scenario(scen)
-    gate = min(cfg.f_max_N, scen.safety.f_max_N) if cfg.f_max_N is not None else scen.safety.f_max_N
+    gate = ControllerConfig.for_scenario(scen).force_gate_N(scen.safety)
     high = [r for r in test.references_N if not r < gate]
     if high:
         where = "--references-N" if references is not None else "[test] references_N"

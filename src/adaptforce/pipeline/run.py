@@ -20,7 +20,7 @@ from ..config import ScenarioConfig, to_dict
 from ..control import ControllerConfig, GainPolicy, HybridController, Mode
 from ..errors import InputError
 from ..evaluation.metrics import compute_metrics
-from ..loop import EpisodeLog, ReferenceProfile, TransitionFn, as_profile, run_episode, stopping
+from ..loop import SIM_PERIOD_COST_S, EpisodeLog, ReferenceProfile, TransitionFn, as_profile, run_episode, stopping
 from ..plots.episode import plot_episode
 from ..robots import factory
 
@@ -135,9 +135,8 @@ def run_session(
 
 
 # One logged period in memory (the episode's columns as Python floats while it runs, then
-# arrays), and the simulator's wall time per period; measured, rounded up.
+# arrays); measured, rounded up.
 LOG_BYTES_PER_PERIOD = 400.0
-SIM_PERIOD_COST_S = 150e-6
 
 
 def estimate_session(scenario: ScenarioConfig, duration_s: float, *, backend: str = "sim") -> Estimate:
@@ -206,8 +205,7 @@ def check_session(
     if backend not in factory.BACKENDS:
         raise InputError(f"unknown robot backend {backend!r} (choose from: {', '.join(factory.BACKENDS)})")
     cfg = ControllerConfig.for_scenario(scenario, **(controller_overrides or {}))
-    # The controller's gate, and never above the safety limit (which retracts regardless).
-    gate = min(cfg.f_max_N, scenario.safety.f_max_N) if cfg.f_max_N is not None else scenario.safety.f_max_N
+    gate = cfg.force_gate_N(scenario.safety)
     peak = as_profile(reference).max_N
     if peak >= gate:
         raise InputError(f"reference {peak:g} N is not below the force gate f_max {gate:g} N "
