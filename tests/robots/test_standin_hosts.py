@@ -15,14 +15,9 @@ import sys
 
 import pytest
 
-from adaptforce.robots.fake_ur.launch import (
-    NonLoopbackHost,
-    check_listen_host,
-    free_loopback_host,
-    is_loopback_address,
-    resolve_listen_host,
-)
+from adaptforce.robots.fake_ur.launch import free_loopback_host
 from adaptforce.robots.franka_sim_shim.launch import loopback_candidates
+from adaptforce.robots.loopback import NonLoopbackHost, check_listen_host, is_loopback_address, resolve_listen_host
 
 LOOPBACK = ["127.0.0.1", "127.0.0.2", "127.45.6.7", "127.255.255.254", "::1", "[::1]", "::ffff:127.0.0.1",
             "localhost"]

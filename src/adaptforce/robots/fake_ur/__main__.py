@@ -15,9 +15,9 @@ from typing import Any
 
 from ...config import load_scenario
 from ...errors import InputError
+from ..loopback import NonLoopbackHost, check_listen_host
 from ..ur import URConfig
 from .controller import FakeController, FakeURConfig
-from .launch import NonLoopbackHost, check_listen_host
 from .server import FakeURServer, Ports, print_ready
 
 EXAMPLES = """\

@@ -1,7 +1,7 @@
 """Start the franky-sim shim as its own process and wait until it serves (for tests and scripts).
 
 The shim serves loopback only, like the fake UR controller: an explicit ``--host`` goes through
-:func:`~adaptforce.robots.fake_ur.launch.check_listen_host`, and the addresses ``--host auto``
+:func:`~adaptforce.robots.loopback.check_listen_host`, and the addresses ``--host auto``
 tries go through :func:`loopback_candidates`; ``--allow-remote`` lets a non-loopback address
 through, with a warning.
 """
@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..fake_ur.launch import NonLoopbackHost, check_listen_host, loopback_refusal
+from ..loopback import NonLoopbackHost, check_listen_host, loopback_refusal
 
 __all__ = ["READY_PREFIX", "FrankaSimProcess", "NonLoopbackHost", "check_listen_host", "loopback_candidates",
            "start_franka_sim"]
